@@ -1,0 +1,173 @@
+"""``ALIXCnn``: the DrQ-v2 / Atari encoders with A-LIX (or a baseline regulariser) inside.
+
+Drop it into any SB3 policy::
+
+    SAC("CnnPolicy", env, policy_kwargs=dict(features_extractor_class=ALIXCnn))
+
+``S`` adapts during ``learn()`` without any change to the algorithm (see :mod:`sb3_alix.layers`).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from sb3_alix.layers import (
+    ALIX,
+    LIX,
+    PRESETS,
+    AdaptiveRandomShift,
+    AdaptiveShift,
+    NDProbe,
+    RandomShift,
+)
+
+REGULARIZERS = ("alix", "lix", "shift", "adaptive_shift", "none")
+ARCHITECTURES = {
+    # (stride of each 3x3 conv); 32 channels each (ALGORITHM.md sections 5 and 6)
+    "drqv2": (2, 1, 1, 1),
+    "atari": (2, 1, 1),
+}
+DEFAULT_PRESET = {"drqv2": "released", "atari": "atari"}
+
+
+def conv_output_hw(size: int, strides: tuple[int, ...]) -> int:
+    """Spatial size after the valid 3x3 convs (84 -> 35 for DrQ-v2, 84 -> 37 for Atari)."""
+    for stride in strides:
+        size = (size - 3) // stride + 1
+    return size
+
+
+class ALIXCnn(BaseFeaturesExtractor):
+    """Convolutional encoder with a pixel-RL regulariser, then ``Linear -> LayerNorm -> Tanh``.
+
+    :param observation_space: channel-first image ``Box`` ``(C, H, W)``, e.g. ``(9, 84, 84)``.
+    :param features_dim: size of the projection (DrQ-v2: 50; 100 for humanoid).
+    :param arch: ``"drqv2"`` (4 convs, strides 2-1-1-1) or ``"atari"`` (3 convs, strides 2-1-1).
+    :param regularizer: ``"alix"`` (adaptive S, default), ``"lix"`` (fixed S), ``"shift"`` (DrQ-v2
+        random shifts of the image, pad 4), ``"adaptive_shift"`` (random image shifts whose radius
+        is tuned by the A-LIX dual objective) or ``"none"``.
+    :param alix_layers: ``"all"`` (after every ReLU, one shared S; paper DMC) or ``"last"`` (after
+        the final ReLU; paper Atari). Default: the preset's.
+    :param preset: A-LIX numbers: ``"released"`` (the authors' code; DMC default), ``"paper"``
+        (table 6) or ``"atari"`` (table 7; default for ``arch="atari"``).
+    :param per_sample: one mixing shift per batch element instead of one per batch (released).
+    :param lix_shift: the fixed radius in pixels for ``regularizer="lix"``.
+    :param shift_pad: the pad (maximum integer shift) of ``"shift"``; the upper bound of S for
+        ``"adaptive_shift"``.
+    :param projection: add the ``Linear -> LayerNorm -> Tanh`` trunk; without it the features are
+        the flattened conv map (for agents that give actor and critic their own trunks).
+    :param normalized_image: the observation space already holds floats in [0, 1].
+    :param alix_kwargs: overrides of the preset (``initial_shift``, ``nd_target``, ``lr``, ...).
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        features_dim: int = 50,
+        arch: str = "drqv2",
+        regularizer: str = "alix",
+        alix_layers: str | None = None,
+        preset: str | None = None,
+        per_sample: bool = False,
+        lix_shift: float = 1.25,
+        shift_pad: int = 4,
+        projection: bool = True,
+        normalized_image: bool = False,
+        alix_kwargs: dict | None = None,
+    ) -> None:
+        _check_image_space(observation_space, normalized_image)
+        if arch not in ARCHITECTURES:
+            raise ValueError(f"unknown arch {arch!r}; valid: {sorted(ARCHITECTURES)}")
+        if regularizer not in REGULARIZERS:
+            raise ValueError(f"unknown regularizer {regularizer!r}; valid: {list(REGULARIZERS)}")
+        preset = preset or DEFAULT_PRESET[arch]
+        if preset not in PRESETS:
+            raise ValueError(f"unknown A-LIX preset {preset!r}; valid: {sorted(PRESETS)}")
+        alix_layers = alix_layers or PRESETS[preset].layers
+        if alix_layers not in ("all", "last"):
+            raise ValueError(f"alix_layers must be 'all' or 'last', got {alix_layers!r}")
+
+        n_channels, height, width = observation_space.shape
+        strides = ARCHITECTURES[arch]
+        out_h, out_w = conv_output_hw(height, strides), conv_output_hw(width, strides)
+        if out_h < 1 or out_w < 1:
+            raise ValueError(f"image {height}x{width} is too small for the {arch} encoder (needs >= 15x15)")
+        conv_dim = 32 * out_h * out_w
+        super().__init__(observation_space, features_dim if projection else conv_dim)
+        self.arch, self.regularizer, self.preset = arch, regularizer, preset
+
+        self.adaptive_shift: AdaptiveShift | None = None
+        if regularizer == "alix":
+            self.adaptive_shift = AdaptiveShift.from_preset(preset, **(alix_kwargs or {}))
+        elif regularizer == "adaptive_shift":
+            overrides = {"max_shift": float(shift_pad), **(alix_kwargs or {})}
+            self.adaptive_shift = AdaptiveShift.from_preset(preset, **overrides)
+
+        layers: list[nn.Module] = []
+        if regularizer == "shift":
+            layers.append(RandomShift(shift_pad))
+        elif regularizer == "adaptive_shift":
+            layers.append(AdaptiveRandomShift(self.adaptive_shift))
+        in_channels = n_channels
+        for i, stride in enumerate(strides):
+            layers += [nn.Conv2d(in_channels, 32, 3, stride=stride), nn.ReLU()]
+            in_channels = 32
+            is_last = i == len(strides) - 1
+            if regularizer == "alix" and (alix_layers == "all" or is_last):
+                layers.append(ALIX(self.adaptive_shift, per_sample=per_sample))
+            elif regularizer == "lix" and (alix_layers == "all" or is_last):
+                layers.append(LIX(lix_shift, per_sample=per_sample))
+        # ND of the final map's gradient: drives S for the adaptive regularisers, logged for all
+        layers.append(NDProbe(self.adaptive_shift))
+        self.convs = nn.Sequential(*layers)
+        self.conv_output_shape = (32, out_h, out_w)
+
+        self.trunk = (
+            nn.Sequential(nn.Linear(conv_dim, features_dim), nn.LayerNorm(features_dim), nn.Tanh())
+            if projection
+            else nn.Identity()
+        )
+        self.apply(_orthogonal_init)
+
+    @property
+    def nd_probe(self) -> NDProbe:
+        """The probe after the final layer (its ND is logged as ``alix/nd``)."""
+        return self.convs[-1]
+
+    def feature_maps(self, observations: th.Tensor) -> th.Tensor:
+        """The final (regularised) conv map ``(B, 32, h, w)`` of SB3-preprocessed observations."""
+        return self.convs(observations - 0.5)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.trunk(self.feature_maps(observations).flatten(1))
+
+
+def _check_image_space(space: gym.Space, normalized_image: bool) -> None:
+    expected = "a channel-first image Box (C, H, W) of uint8 in [0, 255], e.g. (9, 84, 84) for 3 stacked RGB frames"
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 3:
+        raise ValueError(f"ALIXCnn needs {expected}; got {space}")
+    if not is_image_space(space, check_channels=False, normalized_image=normalized_image):
+        raise ValueError(
+            f"ALIXCnn needs {expected} (or floats with normalized_image=True); got {space} "
+            f"with dtype {space.dtype}"
+        )
+    n_channels, height, width = space.shape
+    if n_channels > min(height, width):
+        raise ValueError(
+            f"ALIXCnn needs {expected}; got shape {space.shape}, which looks channel-last "
+            f"(SB3's VecTransposeImage puts channels first)"
+        )
+
+
+def _orthogonal_init(module: nn.Module) -> None:
+    """DrQ-v2 initialisation: orthogonal weights (ReLU gain for convs), zero biases."""
+    if isinstance(module, nn.Linear):
+        nn.init.orthogonal_(module.weight)
+        nn.init.zeros_(module.bias)
+    elif isinstance(module, nn.Conv2d):
+        nn.init.orthogonal_(module.weight, nn.init.calculate_gain("relu"))
+        nn.init.zeros_(module.bias)

@@ -1,0 +1,440 @@
+"""A-LIX building blocks in pure torch (no SB3, no gymnasium).
+
+Paper: Cetin et al., "Stabilizing Off-Policy Deep Reinforcement Learning from Pixels", ICML 2022.
+
+* :func:`lix_shift` -- local signal mixing with an explicit shift (section 4.2 formula).
+* :class:`LIX` -- the layer with a fixed maximum shift ``S`` (pixels).
+* :func:`nd_score` -- the normalised discontinuity score (section 3.3 eq. ND; eq. 2 for the log form).
+* :class:`AdaptiveShift` -- the dual variable ``S`` and its own Adam state (eq. 3).
+* :class:`ALIX` -- LIX whose radius is an :class:`AdaptiveShift`.
+* :class:`NDProbe` -- identity forward; its backward measures ND of the incoming gradient and,
+  when it owns an :class:`AdaptiveShift`, performs the dual update of ``S``.
+* :class:`RandomShift` / :class:`AdaptiveRandomShift` -- DrQ-v2 image augmentation (baselines).
+
+Conventions. ``S`` is always the maximum shift radius in *pixels*: shifts are drawn uniformly in
+``[-S, S]``. The released code keeps a normalised ``S_n`` in ``[0, 1]`` with radius ``2.5 * S_n``;
+:data:`PRESETS` converts its numbers exactly (Adam is invariant to the gradient's scale, so a
+learning rate ``lr_n`` on ``S_n`` is ``2.5 * lr_n`` on ``S``).
+
+How the dual update works with any SB3 algorithm. The gradient of eq. 3 w.r.t. ``S`` is
+``target - ND``; it needs only the gradient map that backprop delivers to the last mixing layer.
+:class:`NDProbe` sits there, computes ND inside its backward and immediately takes one Adam step on
+``S``. ``S`` and the Adam moments are *buffers*, so no network optimizer ever sees them, SB3's
+``_update_learning_rate`` cannot overwrite their learning rate, ``polyak_update`` leaves them alone,
+and they are saved and loaded with the policy's ``state_dict`` by every SB3 algorithm unchanged.
+Whatever loss is back-propagated through the encoder drives ``S``: in our agents only the critic's.
+Use :func:`dual_updates_paused` for backward passes that must not move ``S`` (diagnostics).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch as th
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = [
+    "PRESETS",
+    "ALIX",
+    "LIX",
+    "AdaptiveRandomShift",
+    "AdaptiveShift",
+    "ALIXPreset",
+    "NDProbe",
+    "RandomShift",
+    "dual_updates_paused",
+    "interpolation_matrices",
+    "lix_shift",
+    "nd_score",
+    "regularization",
+    "sample_shifts",
+]
+
+
+# --------------------------------------------------------------------------------------------
+# Local signal mixing (section 4.2)
+# --------------------------------------------------------------------------------------------
+def interpolation_matrices(size: int, shifts: th.Tensor) -> th.Tensor:
+    """Matrices ``A`` with ``(A @ v)[i] = v`` bilinearly read at ``i + shift``, replicate borders.
+
+    :param size: length of the axis.
+    :param shifts: shape ``(...,)`` of real shifts in pixels.
+    :return: shape ``(..., size, size)``; each row holds the two weights ``1 - a`` and ``a`` at
+        ``clamp(floor(i + shift))`` and ``clamp(floor(i + shift) + 1)``.
+    """
+    pos = th.arange(size, device=shifts.device, dtype=shifts.dtype) + shifts.unsqueeze(-1)
+    low = pos.floor()
+    frac = pos - low
+    low = low.long()
+    i0 = low.clamp(0, size - 1)
+    i1 = (low + 1).clamp(0, size - 1)
+    mat = th.zeros(*shifts.shape, size, size, device=shifts.device, dtype=shifts.dtype)
+    mat.scatter_add_(-1, i0.unsqueeze(-1), (1 - frac).unsqueeze(-1))
+    mat.scatter_add_(-1, i1.unsqueeze(-1), frac.unsqueeze(-1))
+    return mat
+
+
+def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
+    """Apply LIX to ``z`` with an explicit shift (the paper's bilinear formula, section 4.2).
+
+    ``out[b, c, i, j]`` is ``z[b, c]`` bilinearly interpolated at row ``i + dy`` and column
+    ``j + dx``, reading a replicate-padded map (so borders never mix with zeros).
+
+    The mix is separable and, with one shift per map, linear along each axis:
+    ``out = A_y @ z @ A_x^T`` with the sparse interpolation matrices of
+    :func:`interpolation_matrices`. Two GEMMs are the fastest exact form measured on CPU (no
+    padding copy, no ``grid_sample``), and autograd's backward is again two GEMMs with the
+    transposed matrices -- the exact adjoint.
+
+    :param z: feature map ``(B, C, H, W)``.
+    :param shift: ``(2,)`` = ``(dx, dy)`` in pixels shared by the batch, or ``(B, 2)`` per sample.
+    """
+    if z.dim() != 4:
+        raise ValueError(f"lix_shift expects a (B, C, H, W) map, got shape {tuple(z.shape)}")
+    shift = shift.to(device=z.device, dtype=z.dtype)
+    height, width = z.shape[-2:]
+    if shift.shape == (2,):
+        a_y = interpolation_matrices(height, shift[1])
+        a_x = interpolation_matrices(width, shift[0])
+        return a_y @ z @ a_x.transpose(-1, -2)
+    if shift.shape == (z.shape[0], 2):
+        a_y = interpolation_matrices(height, shift[:, 1]).unsqueeze(1)  # (B, 1, H, H)
+        a_x = interpolation_matrices(width, shift[:, 0]).unsqueeze(1)  # (B, 1, W, W)
+        return a_y @ z @ a_x.transpose(-1, -2)
+    raise ValueError(f"shift must have shape (2,) or ({z.shape[0]}, 2), got {tuple(shift.shape)}")
+
+
+def sample_shifts(
+    batch_size: int, max_shift: th.Tensor | float, per_sample: bool, device: th.device | str = "cpu"
+) -> th.Tensor:
+    """Uniform shifts in ``[-max_shift, max_shift]``: ``(2,)`` per batch or ``(B, 2)`` per sample."""
+    shape = (batch_size, 2) if per_sample else (2,)
+    unit = th.rand(shape, device=device) * 2 - 1
+    return unit * th.as_tensor(max_shift, device=device, dtype=unit.dtype)
+
+
+class _TrainOnlyRegularizer(nn.Module):
+    """Base of the layers that act only in training mode.
+
+    ``override`` forces the layer on (``True``) or off (``False``) whatever the mode; ``None``
+    follows ``self.training``. Set it with :func:`regularization`.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.override: bool | None = None
+
+    @property
+    def active(self) -> bool:
+        return self.training if self.override is None else self.override
+
+
+@contextlib.contextmanager
+def regularization(module: nn.Module, enabled: bool | None) -> Iterator[None]:
+    """Force every regularizer layer in ``module`` on or off (``None``: follow train/eval mode).
+
+    Used for the TD target's next-observation encoding: the released A-LIX code encodes it with
+    the layers active (train mode, under ``no_grad``).
+    """
+    layers = [m for m in module.modules() if isinstance(m, _TrainOnlyRegularizer)]
+    previous = [m.override for m in layers]
+    for m in layers:
+        m.override = enabled
+    try:
+        yield
+    finally:
+        for m, p in zip(layers, previous, strict=True):
+            m.override = p
+
+
+class LIX(_TrainOnlyRegularizer):
+    """Local signal mixing with a fixed maximum shift ``max_shift`` in pixels (section 4.2).
+
+    :param max_shift: radius ``S`` of the uniform shift distribution, in pixels.
+    :param per_sample: one shift per batch element instead of one per call (released code).
+    """
+
+    def __init__(self, max_shift: float = 1.25, per_sample: bool = False) -> None:
+        super().__init__()
+        if max_shift < 0:
+            raise ValueError(f"max_shift must be >= 0 pixels, got {max_shift}")
+        self.max_shift = float(max_shift)
+        self.per_sample = per_sample
+
+    def radius(self) -> th.Tensor | float:
+        return self.max_shift
+
+    def forward(self, z: th.Tensor) -> th.Tensor:
+        if not self.active:
+            return z
+        shift = sample_shifts(z.shape[0], self.radius(), self.per_sample, z.device)
+        return lix_shift(z, shift)
+
+    def extra_repr(self) -> str:
+        return f"per_sample={self.per_sample}"
+
+
+# --------------------------------------------------------------------------------------------
+# The normalised discontinuity score (section 3.3, eq. 2)
+# --------------------------------------------------------------------------------------------
+def _neighbour_differences(grad_map: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """The 8 neighbours (3x3 window minus centre, replicate-padded) of every position.
+
+    :param grad_map: ``(..., H, W)``. :return: ``(neighbours (8, ..., H, W), centre (..., H, W))``.
+    """
+    height, width = grad_map.shape[-2:]
+    lead = grad_map.shape[:-2]
+    padded = F.pad(grad_map.reshape(-1, 1, height, width), (1, 1, 1, 1), mode="replicate")
+    padded = padded.reshape(*lead, height + 2, width + 2)
+    neighbours = [
+        padded[..., 1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width]
+        for dy in (-1, 0, 1)
+        for dx in (-1, 0, 1)
+        if (dy, dx) != (0, 0)
+    ]
+    return th.stack(neighbours), grad_map
+
+
+def nd_score(grad: th.Tensor, form: str = "released", eps: float = 1e-20, batch_mean: bool = True) -> th.Tensor:
+    """Normalised discontinuity (ND) of a gradient (or feature) map ``(B, C, H, W)``.
+
+    Both forms first average over the batch (``batch_mean``, as the released code does) and use
+    the 8 neighbours of each position with replicate borders:
+    ``noise = mean_n (g_n - g)^2`` (the paper's ``D``, eq. in section 3.3).
+
+    * ``"released"`` -- the dual update's score: ``mean log(1 + noise / (mean_n g_n^2 + eps))``,
+      i.e. eq. 2 with the squared centre replaced by the neighbours' energy, averaged (not summed)
+      over positions; this is what the A-LIX code measures, target 0.535 / 0.635 / 0.75.
+    * ``"paper"`` -- the analysis metric of section 3.3: ``mean noise / (g^2 + eps)``.
+
+    :return: a scalar tensor, finite for all-zero input.
+    """
+    if grad.dim() != 4:
+        raise ValueError(f"nd_score expects a (B, C, H, W) map, got shape {tuple(grad.shape)}")
+    grad = grad.detach().float()
+    g = grad.mean(0) if batch_mean else grad
+    neighbours, centre = _neighbour_differences(g)
+    noise = (neighbours - centre).pow(2).mean(0)
+    if form == "released":
+        signal = neighbours.pow(2).mean(0)
+        return th.log1p(noise / (signal + eps)).mean()
+    if form == "paper":
+        return (noise / (centre.pow(2) + eps)).mean()
+    raise ValueError(f"unknown ND form {form!r}; valid: 'released', 'paper'")
+
+
+# --------------------------------------------------------------------------------------------
+# A-LIX: the adaptive radius and its dual update (section 4.3, eq. 3)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ALIXPreset:
+    """A-LIX hyperparameters with ``S`` in pixels (see the module docstring)."""
+
+    initial_shift: float
+    nd_target: float
+    lr: float
+    betas: tuple[float, float]
+    max_shift: float = 2.5
+    layers: str = "all"
+
+
+PRESETS: dict[str, ALIXPreset] = {
+    # Released DMC code: S_n = 0.5 in [0, 1], radius 2.5 * S_n, Adam lr 2e-3 betas (0.5, 0.999).
+    "released": ALIXPreset(initial_shift=1.25, nd_target=0.535, lr=2.5 * 2e-3, betas=(0.5, 0.999)),
+    # Paper table 6 (DMC): S = 1.0 (read as pixels), target 0.635, lr 3e-3, beta1 0.5.
+    "paper": ALIXPreset(initial_shift=1.0, nd_target=0.635, lr=3e-3, betas=(0.5, 0.999)),
+    # Paper table 7 (Atari 100k): S = 1.0, target 0.75, lr 1e-4, beta1 0.5, final ReLU only.
+    "atari": ALIXPreset(initial_shift=1.0, nd_target=0.75, lr=1e-4, betas=(0.5, 0.999), layers="last"),
+}
+
+
+_DUAL_UPDATES_PAUSED = False
+
+
+@contextlib.contextmanager
+def dual_updates_paused() -> Iterator[None]:
+    """Backward passes inside this block measure ND but never move ``S`` (for diagnostics)."""
+    global _DUAL_UPDATES_PAUSED
+    previous, _DUAL_UPDATES_PAUSED = _DUAL_UPDATES_PAUSED, True
+    try:
+        yield
+    finally:
+        _DUAL_UPDATES_PAUSED = previous
+
+
+class AdaptiveShift(nn.Module):
+    """The dual variable ``S`` (maximum shift, pixels) with its own Adam state, all buffers.
+
+    Dual objective (eq. 3): ``min_S -S * (ND - target)``, gradient ``target - ND``: ``S`` rises
+    while the gradient map is more discontinuous than the target and falls otherwise. After each
+    step ``S`` is clamped to ``[min_shift, max_shift]``. A non-finite ND leaves everything as is.
+    The step is Adam's exactly (``torch.optim.Adam`` on the same gradients gives the same ``S``).
+    """
+
+    def __init__(
+        self,
+        initial_shift: float = 1.25,
+        nd_target: float = 0.535,
+        lr: float = 5e-3,
+        betas: tuple[float, float] = (0.5, 0.999),
+        eps: float = 1e-8,
+        min_shift: float = 0.0,
+        max_shift: float = 2.5,
+    ) -> None:
+        super().__init__()
+        if not min_shift <= initial_shift <= max_shift:
+            raise ValueError(f"initial_shift={initial_shift} must lie in [{min_shift}, {max_shift}] pixels")
+        if lr <= 0 or not all(0 <= b < 1 for b in betas):
+            raise ValueError(f"need lr > 0 and betas in [0, 1), got lr={lr}, betas={betas}")
+        self.nd_target, self.lr, self.betas, self.eps = float(nd_target), float(lr), tuple(betas), float(eps)
+        self.min_shift, self.max_shift = float(min_shift), float(max_shift)
+        self.register_buffer("S", th.tensor(float(initial_shift)))
+        self.register_buffer("adam_m", th.tensor(0.0))
+        self.register_buffer("adam_v", th.tensor(0.0))
+        self.register_buffer("adam_steps", th.tensor(0, dtype=th.long))
+
+    @classmethod
+    def from_preset(cls, name: str, **overrides: float) -> AdaptiveShift:
+        if name not in PRESETS:
+            raise ValueError(f"unknown A-LIX preset {name!r}; valid: {sorted(PRESETS)}")
+        p = PRESETS[name]
+        kwargs = dict(initial_shift=p.initial_shift, nd_target=p.nd_target, lr=p.lr, betas=p.betas)
+        kwargs["max_shift"] = p.max_shift
+        kwargs.update(overrides)
+        return cls(**kwargs)
+
+    @th.no_grad()
+    def dual_step(self, nd: th.Tensor) -> None:
+        """One Adam step on eq. 3 given a measured ND (no host sync)."""
+        finite = th.isfinite(nd)
+        grad = th.where(finite, self.nd_target - nd, th.zeros_like(nd)).to(self.S.dtype)
+        beta1, beta2 = self.betas
+        steps = self.adam_steps + finite.long()
+        m = th.where(finite, beta1 * self.adam_m + (1 - beta1) * grad, self.adam_m)
+        v = th.where(finite, beta2 * self.adam_v + (1 - beta2) * grad * grad, self.adam_v)
+        t = steps.clamp(min=1).to(self.S.dtype)
+        denom = (v / (1 - beta2**t)).sqrt() + self.eps
+        update = self.lr * (m / (1 - beta1**t)) / denom
+        new_s = (self.S - th.where(finite, update, th.zeros_like(update))).clamp(self.min_shift, self.max_shift)
+        self.S.copy_(new_s)
+        self.adam_m.copy_(m)
+        self.adam_v.copy_(v)
+        self.adam_steps.copy_(steps)
+
+    def extra_repr(self) -> str:
+        return (
+            f"S={self.S.item():.4f}px, nd_target={self.nd_target}, lr={self.lr}, betas={self.betas}, "
+            f"bounds=[{self.min_shift}, {self.max_shift}]"
+        )
+
+
+class _MeasureND(th.autograd.Function):
+    """Identity whose backward hands the incoming gradient to an :class:`NDProbe`."""
+
+    @staticmethod
+    def forward(ctx, z: th.Tensor, probe: NDProbe) -> th.Tensor:  # type: ignore[override]
+        ctx.probe = probe
+        return z.view_as(z)
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
+        ctx.probe.observe(grad)
+        return grad, None
+
+
+class NDProbe(nn.Module):
+    """Measures ND of the gradient flowing back through it; steps ``shift`` if one is given.
+
+    Active in training mode only, and only when gradients flow (never on ``no_grad`` paths). The
+    measured values accumulate until :meth:`pop_mean_nd` reads them (for logging).
+    """
+
+    def __init__(self, shift: AdaptiveShift | None = None) -> None:
+        super().__init__()
+        # not a submodule: the owner of ``shift`` registers it once (see ALIX)
+        object.__setattr__(self, "shift", shift)
+        self.last_nd: th.Tensor | None = None
+        self._nd_sum: th.Tensor | None = None
+        self._nd_count = 0
+
+    def forward(self, z: th.Tensor) -> th.Tensor:
+        if self.training and z.requires_grad:
+            return _MeasureND.apply(z, self)
+        return z
+
+    def observe(self, grad: th.Tensor) -> None:
+        nd = nd_score(grad)
+        self.last_nd = nd
+        self._nd_sum = nd if self._nd_sum is None else self._nd_sum + nd
+        self._nd_count += 1
+        if self.shift is not None and not _DUAL_UPDATES_PAUSED:
+            self.shift.dual_step(nd)
+
+    def pop_mean_nd(self) -> float | None:
+        """Mean ND since the last call (``None`` if no backward happened), then reset."""
+        if self._nd_count == 0:
+            return None
+        mean = (self._nd_sum / self._nd_count).item()
+        self._nd_sum, self._nd_count = None, 0
+        return mean
+
+
+class ALIX(LIX):
+    """LIX whose radius is the shared, adaptive :class:`AdaptiveShift` ``S`` (section 4.3)."""
+
+    def __init__(self, shift: AdaptiveShift, per_sample: bool = False) -> None:
+        super().__init__(max_shift=0.0, per_sample=per_sample)
+        # a plain attribute, not a submodule: several layers share one S, registered once
+        # by the owner (the encoder) so that it appears exactly once in the state_dict
+        object.__setattr__(self, "shift", shift)
+
+    def radius(self) -> th.Tensor:
+        return self.shift.S
+
+
+# --------------------------------------------------------------------------------------------
+# DrQ-v2 baselines: image-level random shifts
+# --------------------------------------------------------------------------------------------
+class RandomShift(_TrainOnlyRegularizer):
+    """DrQ-v2 augmentation: replicate-pad by ``pad`` and crop back at a random integer offset,
+    independently per sample (equivalently, an integer translation in ``[-pad, pad]``).
+    """
+
+    def __init__(self, pad: int = 4) -> None:
+        super().__init__()
+        if pad < 0:
+            raise ValueError(f"pad must be >= 0, got {pad}")
+        self.pad = int(pad)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if not self.active or self.pad == 0:
+            return x
+        batch, _, height, width = x.shape
+        padded = F.pad(x, (self.pad,) * 4, mode="replicate")
+        offsets = th.randint(0, 2 * self.pad + 1, (batch, 2), device=x.device)
+        rows = (th.arange(height, device=x.device) + offsets[:, :1]).view(batch, 1, height, 1)
+        cols = (th.arange(width, device=x.device) + offsets[:, 1:]).view(batch, 1, 1, width)
+        batch_idx = th.arange(batch, device=x.device).view(batch, 1, 1, 1)
+        channel_idx = th.arange(x.shape[1], device=x.device).view(1, -1, 1, 1)
+        return padded[batch_idx, channel_idx, rows, cols]
+
+    def extra_repr(self) -> str:
+        return f"pad={self.pad}"
+
+
+class AdaptiveRandomShift(_TrainOnlyRegularizer):
+    """Random shifts of the image whose radius is an :class:`AdaptiveShift` (continuous,
+    per-sample, bilinear, replicate borders), tuned by ND of the final feature gradient.
+    """
+
+    def __init__(self, shift: AdaptiveShift) -> None:
+        super().__init__()
+        object.__setattr__(self, "shift", shift)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if not self.active:
+            return x
+        return lix_shift(x, sample_shifts(x.shape[0], self.shift.S, per_sample=True, device=x.device))
