@@ -131,7 +131,7 @@ class ALIXCnn(BaseFeaturesExtractor):
             if projection
             else nn.Identity()
         )
-        self.apply(_orthogonal_init)
+        self.apply(orthogonal_init)
 
     @property
     def nd_probe(self) -> NDProbe:
@@ -163,7 +163,7 @@ def _check_image_space(space: gym.Space, normalized_image: bool) -> None:
         )
 
 
-def _orthogonal_init(module: nn.Module) -> None:
+def orthogonal_init(module: nn.Module) -> None:
     """DrQ-v2 initialisation: orthogonal weights (ReLU gain for convs), zero biases."""
     if isinstance(module, nn.Linear):
         nn.init.orthogonal_(module.weight)

@@ -1,0 +1,243 @@
+"""``TD3ALIX``: the paper's DMC agent (DrQ-v2 / DDPG integration, ALGORITHM.md section 5).
+
+The encoder's regulariser is a choice within the same agent; each has its own class (and so its
+own rl-zoo3 key): :class:`TD3ALIX` (A-LIX, default), :class:`TD3LIX` (LIX with a fixed S),
+:class:`DrQV2` (random shifts), :class:`DrQV2Adaptive` (random shifts with an A-LIX-tuned radius)
+and :class:`TD3NoAug` (none).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+
+from sb3_alix.buffers import FrameStackNStepReplayBuffer
+from sb3_alix.layers import regularization
+from sb3_alix.schedules import parse_schedule
+from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action
+
+
+class TD3ALIX(OffPolicyAlgorithm):
+    """DrQ-v2's DDPG with n-step returns and an A-LIX encoder (Cetin et al. 2022, appendix D table 6).
+
+    Defaults are the paper's DMC medium settings in SB3 units (agent steps; 1 step = 2 frames).
+
+    :param learning_rate: Adam lr of actor, critic and encoder (1e-4; 8e-5 for humanoid).
+    :param buffer_size: replay capacity in transitions (1M; 100k for quadruped_run).
+    :param learning_starts: uniform random actions and no updates before this many agent steps
+        (2000 = DrQ-v2's 4000 seed frames).
+    :param batch_size: 256 (512 for walker_run).
+    :param tau: EMA rate of the critic target (0.01).
+    :param gamma: discount (0.99).
+    :param train_freq: agent steps between updates (2: DrQ-v2's ``update_every_steps``).
+    :param gradient_steps: updates per ``train_freq`` (1).
+    :param n_steps: n-step returns (3; 1 for walker_run).
+    :param obs_frame_stack: frames stacked in each observation by the env (3), so that the replay
+        buffer stores each frame once. (Not rl-zoo3's ``frame_stack``, which adds a VecFrameStack.)
+    :param std_schedule: exploration std, e.g. ``"linear(1.0,0.1,500000)"`` (agent steps).
+    :param std_clip: noise clip inside updates (0.3).
+    :param regularizer: the encoder's regulariser (class default; see :mod:`sb3_alix.extractors`).
+    :param lix_in_target: encode the TD target's ``next_obs`` with the regulariser active, as the
+        released code does (``True``, default), or without it (``False``).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
+    policy: TD3ALIXPolicy
+    default_regularizer: ClassVar[str] = "alix"
+
+    def __init__(
+        self,
+        policy: str | type[TD3ALIXPolicy] = "CnnPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 2000,
+        batch_size: int = 256,
+        tau: float = 0.01,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 2,
+        gradient_steps: int = 1,
+        n_steps: int = 3,
+        obs_frame_stack: int = 3,
+        std_schedule: str | float = "linear(1.0,0.1,500000)",
+        std_clip: float = 0.3,
+        regularizer: str | None = None,
+        lix_in_target: bool = True,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        policy_kwargs = dict(policy_kwargs or {})
+        encoder_kwargs = dict(policy_kwargs.get("encoder_kwargs", {}))
+        if regularizer is not None and encoder_kwargs.get("regularizer", regularizer) != regularizer:
+            raise ValueError(
+                f"regularizer={regularizer!r} conflicts with policy_kwargs.encoder_kwargs.regularizer="
+                f"{encoder_kwargs['regularizer']!r}"
+            )
+        encoder_kwargs.setdefault("regularizer", regularizer or self.default_regularizer)
+        policy_kwargs["encoder_kwargs"] = encoder_kwargs
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            support_multi_env=True,
+            supported_action_spaces=(spaces.Box,),
+        )
+        self.obs_frame_stack = obs_frame_stack
+        self.std_schedule = std_schedule
+        self.std_clip = std_clip
+        self.lix_in_target = lix_in_target
+        parse_schedule(std_schedule)  # fail now on a bad spec, not at the first update
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = FrameStackNStepReplayBuffer
+            self.replay_buffer_kwargs = {
+                "n_steps": self.n_steps,
+                "gamma": self.gamma,
+                "frame_stack": self.obs_frame_stack,
+                **self.replay_buffer_kwargs,
+            }
+        with warnings.catch_warnings():
+            if issubclass(self.replay_buffer_class, FrameStackNStepReplayBuffer):
+                # SB3 warns that it won't set up n-step returns for a custom buffer: ours does
+                warnings.filterwarnings("ignore", message=".*n_steps.*is ignored")
+            super()._setup_model()
+        self._std_at = parse_schedule(self.std_schedule)
+        self.policy.exploration_std = self._std_at(self.num_timesteps)
+        self._create_aliases()
+
+    def _create_aliases(self) -> None:
+        self.encoder = self.policy.encoder
+        self.actor = self.policy.actor
+        self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+
+    def _on_step(self) -> None:
+        self.policy.exploration_std = self._std_at(self.num_timesteps)
+        self.logger.record("rollout/exploration_std", self.policy.exploration_std)
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        std = self._std_at(self.num_timesteps)
+        critic_losses, actor_losses, q_values = [], [], []
+        target_regularization = None if self.lix_in_target else False
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            discounts = data.discounts if data.discounts is not None else self.gamma
+
+            # critic (and encoder): n-step TD target from the online encoder, no target encoder
+            features = self.policy.encode(data.observations)
+            with th.no_grad(), regularization(self.encoder, target_regularization):
+                next_features = self.policy.encode(data.next_observations)
+                next_actions = clipped_noisy_action(self.actor(next_features), std, self.std_clip)
+                next_q = th.min(*self.critic_target(next_features, next_actions))
+                target_q = data.rewards + (1 - data.dones) * discounts * next_q
+            q1, q2 = self.critic(features, data.actions)
+            critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()  # the encoder's NDProbe measures ND and steps S here
+            self.critic.optimizer.step()
+
+            # actor on detached features: its loss never reaches the encoder or S
+            actions = clipped_noisy_action(self.actor(features.detach()), std, self.std_clip)
+            actor_loss = -th.min(*self.critic(features.detach(), actions)).mean()
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+
+            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            critic_losses.append(critic_loss.item())
+            actor_losses.append(actor_loss.item())
+            q_values.append(q1.mean().item())
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/q_mean", np.mean(q_values))
+        self.logger.record("train/actor_std", std)
+        nd = self.encoder.nd_probe.pop_mean_nd()
+        if nd is not None:
+            self.logger.record_mean("alix/nd", nd)
+        if self.encoder.adaptive_shift is not None:
+            self.logger.record("alix/S", self.encoder.adaptive_shift.S.item())
+
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ):
+        tb_log_name = tb_log_name or type(self).__name__
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "encoder", "actor", "critic", "critic_target", "_std_at"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "actor.optimizer", "critic.optimizer"], []
+
+
+class TD3LIX(TD3ALIX):
+    """Ablation: LIX with a fixed radius (``encoder_kwargs.lix_shift`` pixels, default 1.25)."""
+
+    default_regularizer = "lix"
+
+
+class DrQV2(TD3ALIX):
+    """DrQ-v2 (Yarats et al. 2021): random-shift augmentation of obs and next_obs, pad 4."""
+
+    default_regularizer = "shift"
+
+
+class DrQV2Adaptive(TD3ALIX):
+    """Random shifts whose radius is tuned by the A-LIX dual objective on the final features' ND."""
+
+    default_regularizer = "adaptive_shift"
+
+
+class TD3NoAug(TD3ALIX):
+    """The same agent with no regulariser: the paper's unstable baseline."""
+
+    default_regularizer = "none"

@@ -1,0 +1,141 @@
+"""ALIXCnn on its own and dropped into stock SB3 / sb3-contrib algorithms."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import QRDQN, TQC
+from stable_baselines3 import DDPG, DQN, SAC, TD3
+from stable_baselines3.common.envs import FakeImageEnv
+
+from sb3_alix import ALIXCnn
+from sb3_alix.layers import ALIX, LIX, AdaptiveRandomShift, RandomShift
+
+IMAGE = gym.spaces.Box(0, 255, (9, 84, 84), np.uint8)
+
+
+def test_drqv2_encoder_shapes_and_layers():
+    enc = ALIXCnn(IMAGE)
+    assert enc.conv_output_shape == (32, 35, 35)
+    assert enc(th.rand(4, 9, 84, 84)).shape == (4, 50)
+    assert sum(isinstance(m, ALIX) for m in enc.modules()) == 4  # after every ReLU
+    flat = ALIXCnn(IMAGE, projection=False)
+    assert flat.features_dim == 32 * 35 * 35 == 39200
+
+
+def test_atari_encoder_shapes_and_preset():
+    enc = ALIXCnn(gym.spaces.Box(0, 255, (4, 84, 84), np.uint8), arch="atari")
+    assert enc.conv_output_shape == (32, 37, 37)
+    assert sum(isinstance(m, ALIX) for m in enc.modules()) == 1  # final ReLU only
+    assert enc.adaptive_shift.nd_target == 0.75 and enc.adaptive_shift.lr == 1e-4
+
+
+@pytest.mark.parametrize(
+    "regularizer,layer", [("lix", LIX), ("shift", RandomShift), ("adaptive_shift", AdaptiveRandomShift)]
+)
+def test_regularizer_choices(regularizer, layer):
+    enc = ALIXCnn(IMAGE, regularizer=regularizer)
+    assert any(type(m) is layer for m in enc.modules())
+    assert enc(th.rand(2, 9, 84, 84)).shape == (2, 50)
+    assert (enc.adaptive_shift is not None) == (regularizer == "adaptive_shift")
+    plain = ALIXCnn(IMAGE, regularizer="none")
+    assert not any(isinstance(m, (LIX, RandomShift, AdaptiveRandomShift)) for m in plain.modules())
+
+
+def test_orthogonal_init_and_zero_bias():
+    enc = ALIXCnn(IMAGE)
+    conv = enc.convs[3]
+    w = conv.weight.view(32, -1)
+    gain = th.nn.init.calculate_gain("relu")
+    assert th.allclose(w @ w.T, gain**2 * th.eye(32), atol=1e-4)
+    assert th.count_nonzero(conv.bias) == 0
+
+
+def test_s_adapts_in_train_mode_only():
+    enc = ALIXCnn(IMAGE)
+    s0 = enc.adaptive_shift.S.item()
+    x = th.rand(8, 9, 84, 84)
+    enc.eval()
+    out = enc(x)
+    assert th.equal(out, enc(x))  # deterministic: no mixing in eval
+    out.sum().backward()
+    assert enc.adaptive_shift.S.item() == s0
+    enc.train()
+    enc(x).pow(2).sum().backward()
+    assert enc.adaptive_shift.S.item() != s0
+    assert enc.nd_probe.last_nd is not None
+
+
+@pytest.mark.parametrize(
+    "space,match",
+    [
+        (gym.spaces.Box(-1, 1, (10,), np.float32), "channel-first image"),
+        (gym.spaces.Box(0, 255, (84, 84, 9), np.uint8), "channel-last"),
+        (gym.spaces.Box(0, 1, (9, 84, 84), np.float32), "normalized_image"),
+        (gym.spaces.Discrete(3), "channel-first image"),
+        (gym.spaces.Box(0, 255, (3, 12, 12), np.uint8), "too small"),
+    ],
+)
+def test_bad_observation_space_is_rejected(space, match):
+    with pytest.raises(ValueError, match=match):
+        ALIXCnn(space)
+
+
+def test_bad_options_are_rejected():
+    with pytest.raises(ValueError, match="valid"):
+        ALIXCnn(IMAGE, regularizer="cutout")
+    with pytest.raises(ValueError, match="valid"):
+        ALIXCnn(IMAGE, preset="mine")
+    with pytest.raises(ValueError, match="alix_layers"):
+        ALIXCnn(IMAGE, alix_layers="first")
+
+
+# ---------------------------------------------------------------- drop-in with SB3
+def image_env(discrete: bool) -> FakeImageEnv:
+    return FakeImageEnv(action_dim=2, screen_height=36, screen_width=36, n_channels=3, discrete=discrete)
+
+
+def extractors_of(model) -> list[ALIXCnn]:
+    return [m for m in model.policy.modules() if isinstance(m, ALIXCnn)]
+
+
+DROP_IN = [
+    (SAC, False, {}),
+    (TD3, False, {}),
+    (DDPG, False, {}),
+    (TQC, False, {"top_quantiles_to_drop_per_net": 1}),
+    (DQN, True, {"target_update_interval": 50}),
+    (QRDQN, True, {"target_update_interval": 50}),
+]
+
+
+@pytest.mark.parametrize("algo,discrete,kwargs", DROP_IN, ids=[a.__name__ for a, _, _ in DROP_IN])
+def test_drop_in_trains_adapts_s_and_round_trips(algo, discrete, kwargs, tmp_path):
+    model = algo(
+        "CnnPolicy",
+        image_env(discrete),
+        buffer_size=500,
+        learning_starts=50,
+        batch_size=16,
+        policy_kwargs=dict(features_extractor_class=ALIXCnn, features_extractor_kwargs=dict(features_dim=32)),
+        seed=0,
+        **kwargs,
+    )
+    initial = [e.adaptive_shift.S.item() for e in extractors_of(model)]
+    model.learn(200)
+    trained = extractors_of(model)
+    # the extractors trained by a loss (not the frozen target copies) moved their S
+    moved = [e for e, s0 in zip(trained, initial, strict=True) if e.adaptive_shift.S.item() != s0]
+    assert moved, "S never changed during learn()"
+    assert all(np.isfinite(e.adaptive_shift.S.item()) for e in trained)
+
+    obs = model.observation_space.sample()[None]
+    action, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model", env=image_env(discrete))
+    loaded_action, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_allclose(loaded_action, action, rtol=1e-5)
+    for a, b in zip(trained, extractors_of(loaded), strict=True):
+        assert th.equal(a.adaptive_shift.S, b.adaptive_shift.S)
+        assert th.equal(a.adaptive_shift.adam_v, b.adaptive_shift.adam_v)
+    loaded.learn(20)  # continues training after loading
