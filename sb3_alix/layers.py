@@ -29,6 +29,7 @@ Use :func:`dual_updates_paused` for backward passes that must not move ``S`` (di
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -77,30 +78,104 @@ def interpolation_matrices(size: int, shifts: th.Tensor) -> th.Tensor:
     return mat
 
 
+def _axis_slice(t: th.Tensor, dim: int, start: int, stop: int) -> th.Tensor:
+    return t.narrow(dim, start, stop - start)
+
+
+def _mix_axis(z: th.Tensor, shift: float, dim: int) -> th.Tensor:
+    """``out[i] = (1 - a) z[clamp(i + f)] + a z[clamp(i + f + 1)]`` along ``dim``, ``f = floor(shift)``.
+
+    Interior positions are one ``lerp`` of two offset views; positions whose both taps clamp to
+    a border are copies of that border (replicate padding without building a padded map).
+    """
+    n = z.shape[dim]
+    f = math.floor(shift)
+    a = shift - f
+    lo, hi = max(0, -f), min(n - 1, n - 2 - f)  # outputs whose two taps are both inside
+    out = th.empty_like(z)
+    th.lerp(
+        _axis_slice(z, dim, lo + f, hi + f + 1),
+        _axis_slice(z, dim, lo + f + 1, hi + f + 2),
+        a,
+        out=_axis_slice(out, dim, lo, hi + 1),
+    )
+    if lo > 0:
+        _axis_slice(out, dim, 0, lo).copy_(_axis_slice(z, dim, 0, 1).expand_as(_axis_slice(out, dim, 0, lo)))
+    if hi < n - 1:
+        edge = _axis_slice(out, dim, hi + 1, n)
+        edge.copy_(_axis_slice(z, dim, n - 1, n).expand_as(edge))
+    return out
+
+
+def _mix_axis_adjoint(g: th.Tensor, shift: float, dim: int) -> th.Tensor:
+    """The transpose of :func:`_mix_axis`: scatter each output gradient back onto its two taps."""
+    n = g.shape[dim]
+    f = math.floor(shift)
+    a = shift - f
+    lo, hi = max(0, -f), min(n - 1, n - 2 - f)
+    first, last = lo + f, hi + f + 1  # input positions read by the interior outputs
+    grad = th.empty_like(g)
+    if first > 0:
+        _axis_slice(grad, dim, 0, first).zero_()
+    if last < n - 1:
+        _axis_slice(grad, dim, last + 1, n).zero_()
+    if last - first >= 2:  # positions read as the right tap of i - 1 and the left tap of i
+        th.lerp(
+            _axis_slice(g, dim, first + 1 - f, last - f),
+            _axis_slice(g, dim, first - f, last - 1 - f),
+            a,
+            out=_axis_slice(grad, dim, first + 1, last),
+        )
+    th.mul(_axis_slice(g, dim, lo, lo + 1), 1 - a, out=_axis_slice(grad, dim, first, first + 1))
+    th.mul(_axis_slice(g, dim, hi, hi + 1), a, out=_axis_slice(grad, dim, last, last + 1))
+    if lo > 0:
+        _axis_slice(grad, dim, 0, 1).add_(_axis_slice(g, dim, 0, lo).sum(dim, keepdim=True))
+    if hi < n - 1:
+        _axis_slice(grad, dim, n - 1, n).add_(_axis_slice(g, dim, hi + 1, n).sum(dim, keepdim=True))
+    return grad
+
+
+class _SharedShiftMix(th.autograd.Function):
+    """LIX with one shift for the whole batch: two ``lerp`` passes forward, two adjoint passes
+    backward. The op is linear, so backward needs only the shift (nothing is saved).
+    """
+
+    @staticmethod
+    def forward(ctx, z: th.Tensor, dx: float, dy: float) -> th.Tensor:  # type: ignore[override]
+        ctx.dx, ctx.dy = dx, dy
+        return _mix_axis(_mix_axis(z, dx, -1), dy, -2)
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
+        grad = _mix_axis_adjoint(grad.contiguous(), ctx.dy, -2)
+        return _mix_axis_adjoint(grad, ctx.dx, -1), None, None
+
+
 def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
     """Apply LIX to ``z`` with an explicit shift (the paper's bilinear formula, section 4.2).
 
     ``out[b, c, i, j]`` is ``z[b, c]`` bilinearly interpolated at row ``i + dy`` and column
     ``j + dx``, reading a replicate-padded map (so borders never mix with zeros).
 
-    The mix is separable and, with one shift per map, linear along each axis:
-    ``out = A_y @ z @ A_x^T`` with the sparse interpolation matrices of
-    :func:`interpolation_matrices`. Two GEMMs are the fastest exact form measured on CPU (no
-    padding copy, no ``grid_sample``), and autograd's backward is again two GEMMs with the
-    transposed matrices -- the exact adjoint.
+    The mix is separable. With one shift for the batch (the released code's choice) it runs as
+    two ``lerp`` passes over offset views with a hand-written adjoint (:class:`_SharedShiftMix`).
+    With a shift per sample it is ``A_y @ z @ A_x^T`` with each sample's sparse interpolation
+    matrices (:func:`interpolation_matrices`), whose autograd backward is the exact adjoint.
+    Both are exact; ``benchmarks/bench_layers.py`` compares them with ``grid_sample``.
 
     :param z: feature map ``(B, C, H, W)``.
     :param shift: ``(2,)`` = ``(dx, dy)`` in pixels shared by the batch, or ``(B, 2)`` per sample.
     """
     if z.dim() != 4:
         raise ValueError(f"lix_shift expects a (B, C, H, W) map, got shape {tuple(z.shape)}")
-    shift = shift.to(device=z.device, dtype=z.dtype)
     height, width = z.shape[-2:]
     if shift.shape == (2,):
-        a_y = interpolation_matrices(height, shift[1])
-        a_x = interpolation_matrices(width, shift[0])
-        return a_y @ z @ a_x.transpose(-1, -2)
+        dx, dy = (float(v) for v in shift.tolist())
+        if abs(dx) < width - 1 and abs(dy) < height - 1:
+            return _SharedShiftMix.apply(z, dx, dy)
+        shift = shift.expand(z.shape[0], 2)  # shifts as large as the map: the general form
     if shift.shape == (z.shape[0], 2):
+        shift = shift.to(device=z.device, dtype=z.dtype)
         a_y = interpolation_matrices(height, shift[:, 1]).unsqueeze(1)  # (B, 1, H, H)
         a_x = interpolation_matrices(width, shift[:, 0]).unsqueeze(1)  # (B, 1, W, W)
         return a_y @ z @ a_x.transpose(-1, -2)

@@ -83,6 +83,23 @@ def test_lix_backward_is_the_transpose_of_forward(shift):
     assert th.allclose((lix_shift(z, shift) * g).sum(), (z * lt_g).sum())
 
 
+@pytest.mark.parametrize("size", [2, 3, 5, 8])
+def test_lix_shared_shift_form_equals_per_sample_form(size):
+    """The fast per-batch form (lerp passes + hand-written adjoint) against the matrix form,
+    values and gradients, for shifts up to and beyond the map size."""
+    gen = th.Generator().manual_seed(size)
+    for _ in range(10):
+        shift = (th.rand(2, generator=gen, dtype=th.float64) * 2 - 1) * (size + 1)
+        z = th.randn(3, 2, size, size + 1, dtype=th.float64, generator=gen, requires_grad=True)
+        g = th.randn(3, 2, size, size + 1, dtype=th.float64, generator=gen)
+        shared = lix_shift(z, shift)
+        per_sample = lix_shift(z, shift.expand(3, 2))
+        assert th.allclose(shared, per_sample, atol=1e-12)
+        (g_shared,) = th.autograd.grad(shared, z, g)
+        (g_per_sample,) = th.autograd.grad(per_sample, z, g)
+        assert th.allclose(g_shared, g_per_sample, atol=1e-12)
+
+
 def test_lix_rejects_bad_shapes():
     with pytest.raises(ValueError, match="shape"):
         lix_shift(th.zeros(2, 3, 4), th.zeros(2))
