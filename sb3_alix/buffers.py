@@ -1,0 +1,333 @@
+"""Frame-efficient n-step replay buffer for SB3 off-policy algorithms on stacked-frame pixels.
+
+Observations are channel-first uint8 stacks ``(k * c, H, W)`` of ``k`` frames with ``c`` channels, the
+newest frame last; at a reset the env repeats the first frame ``k`` times. SB3's ``ReplayBuffer``
+stores ``obs`` and ``next_obs`` in full (``2k`` frames per transition); :class:`FrameStackNStepReplayBuffer`
+stores each frame once and rebuilds both stacks at sample time.
+
+Storage (``B`` slots per env, ``S = ceil(B / min_episode_length)`` start slots per env), one array
+``frames`` of shape ``(B + S, n_envs, c, H, W)``:
+
+* rows ``[0, B)``: slot ``i`` holds the newest frame of that transition's ``next_obs``;
+* rows ``[B, B + S)``: a ring holding the newest frame of each episode's first ``obs`` (its reset frame).
+
+Per slot the buffer also keeps the step index ``j`` of the transition inside its episode and the
+(monotonic, per env) id of the episode's start frame. The frame ``f_s`` of an episode (``f_0`` the reset
+frame) sits in row ``i - j + s - 1`` for ``s >= 1`` and in the start ring for ``s = 0``; frames before the
+episode's first one are padded with ``f_0``, exactly as the env does.
+
+Validity. ``obs`` of slot ``i`` needs rows ``i - 1 ... i - min(j, k)``, plus the start frame if ``j < k``;
+the n-step ``next_obs`` only needs rows between those and the newest slot. A transition is *sampleable*
+iff those rows have not been overwritten by the write head (its age, counted from the oldest slot, is at
+least ``min(j, k)``) and, when ``j < k``, its episode's start frame is still in the ring. Consequences:
+once the ring has wrapped, the ``k`` oldest transitions of each env are never sampled (their oldest
+frames are gone), and the ring of ``S`` start frames always holds the start of every episode whose first
+transition is still stored when episodes have at least ``min_episode_length`` steps; with shorter episodes
+only the first ``k`` transitions of the oldest episodes become unsampleable. :meth:`sample` redraws
+unsampleable indices; :meth:`_get_samples` refuses them.
+
+N-step targets follow SB3's ``NStepReplayBuffer``: the window of slot ``i`` covers
+``m = min(n, steps to the episode's end (inclusive), steps to the newest slot (inclusive))`` transitions;
+``rewards = sum_{t<m} gamma^t r_{i+t}``, ``next_observations`` is the ``next_obs`` of the window's last
+slot, ``dones`` is 1 only if that slot terminated (a time-limit truncation or the newest slot of an
+unfinished episode bootstraps), and ``discounts = gamma^m``.
+
+``add`` verifies the stacking convention (``next_obs`` is ``obs`` shifted by one frame, a new episode's
+``obs`` is its reset frame repeated) and raises ``ValueError`` otherwise, e.g. for SB3's zero-padding
+``VecFrameStack``. An episode that stops without ``done`` (``learn()`` called again resets the env) is
+closed by marking its last stored transition truncated, so its targets bootstrap from its last
+``next_obs`` and never run into the next episode.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import psutil
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+
+
+class FrameStackNStepReplayBuffer(ReplayBuffer):
+    """N-step replay buffer storing about one frame per transition (see the module docstring).
+
+    :param buffer_size: max number of transitions (over all envs, split evenly like SB3's)
+    :param observation_space: 3-D uint8 ``Box`` ``(frame_stack * c, H, W)``, newest frame last
+    :param action_space: action space
+    :param device: torch device of the sampled tensors
+    :param n_envs: number of parallel envs
+    :param optimize_memory_usage: must be ``False`` (frames are already shared between obs and next_obs)
+    :param handle_timeout_termination: bootstrap through ``infos[i]["TimeLimit.truncated"]`` endings
+    :param n_steps: length ``n`` of the n-step return
+    :param gamma: discount of the n-step return (use the algorithm's ``gamma``: SB3 algorithms use the
+        returned ``discounts`` instead of their own)
+    :param frame_stack: number ``k`` of stacked frames per observation
+    :param min_episode_length: sizes the ring of episode-start frames to ``ceil(B / min_episode_length)``
+        per env, an overhead of ``1 / min_episode_length`` frames per transition
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_steps: int = 1,
+        gamma: float = 0.99,
+        frame_stack: int = 3,
+        min_episode_length: int = 25,
+    ):
+        if not (
+            isinstance(observation_space, spaces.Box)
+            and len(observation_space.shape) == 3
+            and observation_space.dtype == np.uint8
+        ):
+            raise ValueError(
+                f"{type(self).__name__} needs a 3-D uint8 Box observation space (k*c, H, W), got {observation_space}"
+            )
+        if optimize_memory_usage:
+            raise ValueError(
+                f"optimize_memory_usage={optimize_memory_usage!r} is not supported: {type(self).__name__} "
+                "already stores each frame once"
+            )
+        if not (isinstance(frame_stack, int) and frame_stack >= 1):
+            raise ValueError(f"frame_stack must be a positive int, got {frame_stack!r}")
+        if observation_space.shape[0] % frame_stack != 0:
+            raise ValueError(
+                f"observation channels {observation_space.shape[0]} (shape {observation_space.shape}) "
+                f"are not divisible by frame_stack={frame_stack}"
+            )
+        if not (isinstance(n_steps, int) and n_steps >= 1):
+            raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
+        if not (isinstance(min_episode_length, int) and min_episode_length >= 1):
+            raise ValueError(f"min_episode_length must be a positive int, got {min_episode_length!r}")
+        BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
+        self.buffer_size = max(buffer_size // n_envs, 1)
+        if self.buffer_size <= frame_stack:
+            raise ValueError(
+                f"buffer_size={buffer_size} gives {self.buffer_size} slots per env for n_envs={n_envs}; "
+                f"it needs more than frame_stack={frame_stack}"
+            )
+        self.optimize_memory_usage = False
+        self.handle_timeout_termination = handle_timeout_termination
+        self.n_steps = n_steps
+        self.gamma = gamma
+        self.frame_stack = frame_stack
+        self.min_episode_length = min_episode_length
+        channels, height, width = self.obs_shape
+        self.frame_shape = (channels // frame_stack, height, width)
+        self.n_start_frames = math.ceil(self.buffer_size / min_episode_length)
+
+        action_dtype = np.dtype(self._maybe_cast_dtype(action_space.dtype))
+        frame_bytes = math.prod(self.frame_shape)
+        per_slot_bytes = self.action_dim * action_dtype.itemsize + 4 + 1 + 1 + 8 + 8
+        needed = (
+            (self.buffer_size + self.n_start_frames) * n_envs * frame_bytes
+            + self.buffer_size * n_envs * per_slot_bytes
+            + n_envs * (math.prod(self.obs_shape) + 1 + 8 + 8 + 8)
+        )
+        available = psutil.virtual_memory().available
+        if needed > available:
+            raise MemoryError(
+                f"{type(self).__name__}(buffer_size={buffer_size}, observation shape {self.obs_shape}, "
+                f"n_envs={n_envs}) needs {needed} bytes ({needed / 1e9:.2f} GB) but only {available} bytes "
+                f"({available / 1e9:.2f} GB) are available"
+            )
+
+        slots = (self.buffer_size, n_envs)
+        self.frames = np.zeros(
+            (self.buffer_size + self.n_start_frames, n_envs, *self.frame_shape), dtype=np.uint8
+        )
+        self.actions = np.zeros((*slots, self.action_dim), dtype=action_dtype)
+        self.rewards = np.zeros(slots, dtype=np.float32)
+        self.dones = np.zeros(slots, dtype=bool)
+        self.timeouts = np.zeros(slots, dtype=bool)
+        self.episode_steps = np.zeros(slots, dtype=np.int64)
+        self.episode_start_ids = np.zeros(slots, dtype=np.int64)
+        # Per-env state of the episode being written
+        self._last_next_obs = np.zeros((n_envs, *self.obs_shape), dtype=np.uint8)
+        self._episode_open = np.zeros(n_envs, dtype=bool)
+        self._step = np.zeros(n_envs, dtype=np.int64)
+        self._start_id = np.zeros(n_envs, dtype=np.int64)
+        self._n_starts = np.zeros(n_envs, dtype=np.int64)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by all of the buffer's arrays."""
+        arrays = (
+            self.frames,
+            self.actions,
+            self.rewards,
+            self.dones,
+            self.timeouts,
+            self.episode_steps,
+            self.episode_start_ids,
+            self._last_next_obs,
+            self._episode_open,
+            self._step,
+            self._start_id,
+            self._n_starts,
+        )
+        return sum(a.nbytes for a in arrays)
+
+    def reset(self) -> None:
+        """Empty the buffer; the next ``add`` of every env must start an episode."""
+        super().reset()
+        self._episode_open[:] = False
+        self._n_starts[:] = 0
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store one step of every env: the newest frame of ``next_obs``, plus the reset frame of ``obs``
+        for envs starting an episode (raises ``ValueError`` if the frames break the stacking convention)."""
+        obs = np.asarray(obs).reshape((self.n_envs, *self.obs_shape))
+        next_obs = np.asarray(next_obs).reshape((self.n_envs, *self.obs_shape))
+        c = self.frame_shape[0]
+        if not np.array_equal(next_obs[:, :-c], obs[:, c:]):
+            raise ValueError(
+                f"next_obs is not obs shifted by one frame of {c} channels: observations must be stacks of "
+                f"frame_stack={self.frame_stack} frames with the newest frame last"
+            )
+        continuing = self._episode_open & (obs == self._last_next_obs).reshape(self.n_envs, -1).all(axis=1)
+        interrupted = self._episode_open & ~continuing
+        # An episode left without `done` (e.g. the env was reset by a new `learn()` call) ends truncated
+        self.timeouts[(self.pos - 1) % self.buffer_size, interrupted] = True
+        for env_idx in np.flatnonzero(~continuing):
+            stack = obs[env_idx].reshape(self.frame_stack, -1)
+            if not (stack == stack[-1]).all():
+                raise ValueError(
+                    f"env {env_idx}: obs starts an episode (previous step was done, or obs is not the previous "
+                    "next_obs) but is not its first frame repeated frame_stack times; the buffer needs "
+                    "repeat-padded resets (not zero padding) and obs equal to the previous next_obs"
+                )
+            self._start_id[env_idx] = self._n_starts[env_idx]
+            self._n_starts[env_idx] += 1
+            row = self.buffer_size + self._start_id[env_idx] % self.n_start_frames
+            self.frames[row, env_idx] = obs[env_idx, -c:]
+            self._step[env_idx] = 0
+
+        done = np.asarray(done, dtype=bool).reshape(self.n_envs)
+        if self.handle_timeout_termination:
+            truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
+        else:
+            truncated = np.zeros(self.n_envs, dtype=bool)
+        self.frames[self.pos] = next_obs[:, -c:]
+        self.actions[self.pos] = np.asarray(action).reshape((self.n_envs, self.action_dim))
+        self.rewards[self.pos] = np.asarray(reward).reshape(self.n_envs)
+        self.dones[self.pos] = done
+        self.timeouts[self.pos] = truncated
+        self.episode_steps[self.pos] = self._step
+        self.episode_start_ids[self.pos] = self._start_id
+        self._step += 1
+        self._episode_open = ~(done | truncated)
+        self._last_next_obs[:] = next_obs
+
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full = True
+            self.pos = 0
+
+    def sampleable(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        """Boolean mask: whether each ``(slot, env)`` holds a stored transition whose frames are all intact."""
+        batch_inds = np.asarray(batch_inds)
+        env_indices = np.asarray(env_indices)
+        age = (batch_inds - (self.pos if self.full else 0)) % self.buffer_size
+        steps = self.episode_steps[batch_inds, env_indices]
+        start_kept = (
+            self._n_starts[env_indices] - self.episode_start_ids[batch_inds, env_indices]
+            <= self.n_start_frames
+        )
+        k = self.frame_stack
+        return (age < self.size()) & (age >= np.minimum(steps, k)) & ((steps >= k) | start_kept)
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        """Sample ``batch_size`` transitions uniformly among the sampleable ones (numpy's global RNG,
+        drawing slots then envs like SB3, redrawing the few unsampleable draws)."""
+        upper_bound = self.size()
+        batch_inds = np.random.randint(0, upper_bound, size=batch_size)
+        env_indices = np.random.randint(0, self.n_envs, size=batch_size)
+        redraw = ~self.sampleable(batch_inds, env_indices)
+        while redraw.any():
+            count = int(redraw.sum())
+            batch_inds[redraw] = np.random.randint(0, upper_bound, size=count)
+            env_indices[redraw] = np.random.randint(0, self.n_envs, size=count)
+            redraw = ~self.sampleable(batch_inds, env_indices)
+        return self._get_samples(batch_inds, env=env, env_indices=env_indices)
+
+    def _get_samples(
+        self,
+        batch_inds: np.ndarray,
+        env: VecNormalize | None = None,
+        env_indices: np.ndarray | None = None,
+    ) -> ReplayBufferSamples:
+        """N-step samples of the given slots (envs drawn like SB3 when ``env_indices`` is None); raises
+        ``ValueError`` for unsampleable ones."""
+        batch_inds = np.asarray(batch_inds)
+        if env_indices is None:
+            env_indices = np.random.randint(0, self.n_envs, size=batch_inds.shape)
+        env_indices = np.asarray(env_indices)
+        bad = ~self.sampleable(batch_inds, env_indices)
+        if bad.any():
+            raise ValueError(
+                f"(slot, env) pairs {list(zip(batch_inds[bad].tolist(), env_indices[bad].tolist(), strict=True))} "
+                "are not sampleable: empty, or their frames were overwritten by the write head"
+            )
+        size, n = self.buffer_size, self.n_steps
+        envs = env_indices[:, None]
+
+        # N-step window, as SB3's NStepReplayBuffer, never passing the newest slot
+        steps = np.arange(n)
+        window = (batch_inds[:, None] + steps) % size
+        rewards_seq = self._normalize_reward(self.rewards[window, envs], env)
+        ends = self.dones[window, envs] | self.timeouts[window, envs]
+        last = np.where(ends.any(axis=1), ends.argmax(axis=1), n - 1)
+        last = np.minimum(last, (self.pos - 1 - batch_inds) % size)
+        mask = steps <= last[:, None]
+        discounts = self.gamma ** mask.sum(axis=1, keepdims=True).astype(np.float32)
+        powers = self.gamma ** np.arange(n, dtype=np.float32).reshape(1, -1)
+        returns = (rewards_seq * powers * mask).sum(axis=1, keepdims=True)
+        last_inds = (batch_inds + last) % size
+        dones = (self.dones[last_inds, env_indices] & ~self.timeouts[last_inds, env_indices])[:, None]
+
+        # Frame rows of the stacks, oldest frame first; frames before the episode's first are its reset frame
+        lag = np.arange(self.frame_stack - 1, -1, -1)
+        start_rows = (size + self.episode_start_ids[batch_inds, env_indices] % self.n_start_frames)[:, None]
+        first_steps = self.episode_steps[batch_inds, env_indices][:, None]
+        obs_rows = np.where(first_steps - lag >= 1, (batch_inds[:, None] - lag - 1) % size, start_rows)
+        next_rows = np.where(
+            first_steps + last[:, None] - lag >= 0, (last_inds[:, None] - lag) % size, start_rows
+        )
+        obs = self._gather_stacks(obs_rows, envs)
+        next_obs = self._gather_stacks(next_rows, envs)
+
+        return ReplayBufferSamples(
+            observations=self.to_torch(self._normalize_obs(obs, env), copy=False),  # type: ignore[arg-type]
+            actions=self.to_torch(self.actions[batch_inds, env_indices], copy=False),
+            next_observations=self.to_torch(self._normalize_obs(next_obs, env), copy=False),  # type: ignore[arg-type]
+            dones=self.to_torch(dones.astype(np.float32), copy=False),
+            rewards=self.to_torch(returns, copy=False),
+            discounts=self.to_torch(discounts, copy=False),
+        )
+
+    def _gather_stacks(self, rows: np.ndarray, envs: np.ndarray) -> np.ndarray:
+        """Stacks ``(batch, k*c, H, W)`` from frame ``rows`` ``(batch, k)`` of ``envs`` ``(batch, 1)``."""
+        flat = self.frames.reshape(-1, *self.frame_shape)
+        stacks = np.take(flat, rows * self.n_envs + envs, axis=0)
+        return stacks.reshape(len(rows), *self.obs_shape)

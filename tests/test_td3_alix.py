@@ -1,0 +1,166 @@
+"""TD3ALIX and its baseline variants: structure, short real runs, save/load."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.logger import configure
+
+import sb3_alix.envs  # noqa: F401  (env ids)
+from sb3_alix.buffers import FrameStackNStepReplayBuffer
+from sb3_alix.layers import LIX, RandomShift
+from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug
+
+VARIANTS = [TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug]
+SMALL = dict(buffer_size=2000, learning_starts=64, batch_size=16, policy_kwargs=dict(hidden_dim=64))
+
+
+def fixture_model(cls=TD3ALIX, seed=0, **kwargs):
+    params = {**SMALL, **kwargs}
+    return cls("CnnPolicy", gym.make("pixel-reach"), seed=seed, **params)
+
+
+def test_drqv2_layout():
+    model = fixture_model()
+    policy = model.policy
+    critic_params = {id(p) for g in model.critic.optimizer.param_groups for p in g["params"]}
+    actor_params = {id(p) for g in model.actor.optimizer.param_groups for p in g["params"]}
+    encoder_params = {id(p) for p in model.encoder.parameters()}
+    assert encoder_params <= critic_params and not encoder_params & actor_params
+    assert {id(p) for p in model.actor.parameters()} == actor_params
+    assert policy.critic_target.trunk is not policy.critic.trunk
+    assert not any(p.requires_grad for p in policy.critic_target.parameters())
+    # S is a buffer, never an optimised parameter
+    assert "S" in dict(model.encoder.adaptive_shift.named_buffers())
+    # separate trunks of the DrQ-v2 widths
+    assert model.actor.trunk[0].out_features == 50 and model.critic.q1[0].in_features == 50 + 2
+
+
+def test_replay_is_frame_deduplicating_n_step():
+    model = fixture_model()
+    assert isinstance(model.replay_buffer, FrameStackNStepReplayBuffer)
+    assert model.replay_buffer.n_steps == 3
+
+
+def test_actor_loss_never_reaches_encoder_or_s():
+    model = fixture_model()
+    model.learn(100)
+    s_before = model.encoder.adaptive_shift.S.clone()
+    model.policy.set_training_mode(True)
+    data = model.replay_buffer.sample(8)
+    features = model.policy.encode(data.observations)
+    model.encoder.zero_grad(set_to_none=True)
+    actions = model.actor(features.detach())
+    (-th.min(*model.critic(features.detach(), actions)).mean()).backward()
+    assert all(p.grad is None for p in model.encoder.parameters())
+    assert th.equal(model.encoder.adaptive_shift.S, s_before)
+
+
+def test_critic_update_moves_s_and_target_is_an_ema():
+    model = fixture_model(tau=0.5)
+    model.learn(100)
+    s_before = model.encoder.adaptive_shift.S.item()
+    online = [p.clone() for p in model.critic.parameters()]
+    target = [p.clone() for p in model.critic_target.parameters()]
+    th.manual_seed(1)
+    model.train(gradient_steps=1, batch_size=16)
+    assert model.encoder.adaptive_shift.S.item() != s_before
+    new_online = list(model.critic.parameters())
+    for t_old, t_new, o_new in zip(target, model.critic_target.parameters(), new_online, strict=True):
+        assert th.allclose(t_new, 0.5 * t_old + 0.5 * o_new, atol=1e-6)
+    assert any(not th.equal(a, b) for a, b in zip(online, new_online, strict=True))
+
+
+@pytest.mark.parametrize("lix_in_target", [True, False])
+def test_target_encoding_switch(lix_in_target, monkeypatch):
+    """The TD target's next_obs encoding runs with LIX active (released code) or without."""
+    model = fixture_model(TD3LIX, lix_in_target=lix_in_target)
+    model.learn(80)
+    seen = []
+    layer = next(m for m in model.encoder.modules() if isinstance(m, LIX))
+    original = LIX.forward
+
+    def spy(self, z):
+        if not th.is_grad_enabled():
+            seen.append(self.active)
+        return original(self, z)
+
+    monkeypatch.setattr(LIX, "forward", spy)
+    model.train(gradient_steps=1, batch_size=8)
+    assert seen and all(active == lix_in_target for active in seen)
+    assert layer.override is None  # restored after the update
+
+
+def test_exploration_std_follows_schedule():
+    model = fixture_model(std_schedule="linear(1.0,0.1,100)")
+    model.learn(50)
+    assert model.policy.exploration_std == pytest.approx(1.0 - 0.9 * 0.5, abs=0.01)
+    model.learn(100, reset_num_timesteps=False)
+    assert model.policy.exploration_std == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("cls", VARIANTS, ids=[c.__name__ for c in VARIANTS])
+def test_each_variant_runs_on_fixture(cls):
+    model = fixture_model(cls)
+    model.learn(200)
+    assert model.encoder.regularizer == cls.default_regularizer
+    assert model._n_updates > 0
+    assert (model.encoder.adaptive_shift is not None) == (cls in (TD3ALIX, DrQV2Adaptive))
+    if cls is DrQV2:
+        assert any(isinstance(m, RandomShift) for m in model.encoder.modules())
+
+
+@pytest.mark.parametrize("cls", VARIANTS, ids=[c.__name__ for c in VARIANTS])
+def test_each_variant_runs_on_real_dmc(cls):
+    env = gym.make("dmc-cheetah-run", fast_render=True)
+    model = cls("CnnPolicy", env, buffer_size=1000, learning_starts=100, batch_size=8, seed=0,
+                policy_kwargs=dict(hidden_dim=64))
+    model.learn(200)
+    assert model.num_timesteps == 200 and model._n_updates == 50
+    assert model.replay_buffer.size() > 0
+    if model.encoder.adaptive_shift is not None:
+        assert np.isfinite(model.encoder.adaptive_shift.S.item())
+
+
+def test_save_load_round_trip_and_identical_continuation(tmp_path):
+    model = fixture_model()
+    model.learn(150)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = TD3ALIX.load(tmp_path / "model", env=gym.make("pixel-reach"))
+    loaded.load_replay_buffer(tmp_path / "buffer")
+
+    obs = model.observation_space.sample()[None]
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    for name in ("S", "adam_m", "adam_v", "adam_steps"):
+        assert th.equal(getattr(model.encoder.adaptive_shift, name), getattr(loaded.encoder.adaptive_shift, name))
+    for opt_name in ("actor", "critic"):
+        a = getattr(model, opt_name).optimizer.state_dict()["state"]
+        b = getattr(loaded, opt_name).optimizer.state_dict()["state"]
+        assert a.keys() == b.keys()
+        assert all(th.equal(a[k]["exp_avg_sq"], b[k]["exp_avg_sq"]) for k in a)
+    assert loaded.num_timesteps == model.num_timesteps
+    assert loaded.policy.exploration_std == model.policy.exploration_std
+
+    # the same update from both gives the same parameters and the same S
+    loaded.set_logger(configure(None, [""]))
+    for m in (model, loaded):
+        np.random.seed(3)
+        th.manual_seed(3)
+        m.train(gradient_steps=2, batch_size=16)
+    for p, q in zip(model.policy.state_dict().values(), loaded.policy.state_dict().values(), strict=True):
+        assert th.equal(p, q)
+    loaded.learn(50, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 200
+
+
+def test_bad_configurations_fail_clearly():
+    with pytest.raises(AssertionError, match="only supports"):
+        TD3ALIX("CnnPolicy", gym.make("pixel-reach-discrete"), **SMALL)
+    with pytest.raises(ValueError, match="conflicts"):
+        TD3ALIX("CnnPolicy", gym.make("pixel-reach"), regularizer="none",
+                policy_kwargs=dict(encoder_kwargs=dict(regularizer="alix")))
+    with pytest.raises(ValueError, match="linear"):
+        TD3ALIX("CnnPolicy", gym.make("pixel-reach"), std_schedule="linear(1.0, 0.1)", **SMALL)
+    with pytest.raises(ValueError, match="channel-first image"):
+        TD3ALIX("CnnPolicy", gym.make("Pendulum-v1"), **SMALL)
