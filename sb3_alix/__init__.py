@@ -8,6 +8,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import sb3_alix.envs  # noqa: E402,F401  (registers the gymnasium ids)
 from sb3_alix.extractors import ALIXCnn  # noqa: E402
 from sb3_alix.layers import (  # noqa: E402
     ALIX,

@@ -9,10 +9,10 @@ import inspect
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_alix.envs import check_env_id
 from sb3_alix.schedules import parse_schedule
 from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug
 
@@ -75,17 +75,6 @@ def check_algo(algo: str) -> type[BaseAlgorithm]:
     close = difflib.get_close_matches(algo, ALGORITHMS, n=3)
     hint = f" Did you mean {', '.join(close)}?" if close else ""
     raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGORITHMS)}.{hint}")
-
-
-def check_env_id(env_id: str) -> None:
-    """Unknown ids fail with the closest registered ids (ours first)."""
-    if env_id in gym.registry:
-        return
-    ours = [i for i in gym.registry if i.startswith(("dmc-", "atari100k-", "pixel-"))]
-    close = difflib.get_close_matches(env_id, ours, n=5, cutoff=0.5) or difflib.get_close_matches(
-        env_id, list(gym.registry), n=5
-    )
-    raise ValueError(f"unknown env id {env_id!r}; closest valid ids: {', '.join(close) or '(none)'}")
 
 
 def config_for(config_file: Path, env_id: str) -> dict[str, Any]:

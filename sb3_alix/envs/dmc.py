@@ -1,0 +1,200 @@
+"""DeepMind Control tasks from pixels, with the DrQ-v2 / A-LIX conventions, as a gymnasium env.
+
+Written directly on dm_control (no shimmy). This module imports dm_control, so it is loaded by
+``gym.make`` only; ``sb3_alix`` sets ``MUJOCO_GL=egl`` as a default before that happens.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import dm_env
+import gymnasium as gym
+import numpy as np
+from dm_control import suite
+from dm_control.mujoco import engine
+from dm_control.rl import control
+
+from sb3_alix.envs.registration import REACH_DUPLO, SelfTruncatingMixin
+
+# Shadows and reflections off: ~4-5x faster software (EGL on CPU) rendering of 84x84 frames; on
+# cheetah the pixels differ by < 1/255 on average (reach_duplo's shadows are larger: ~12/255).
+FAST_RENDER_FLAGS: dict[str, bool] = {"shadow": False, "reflection": False}
+# Cameras of the DrQ-v2 / A-LIX setup; every other domain uses camera 0.
+DEFAULT_CAMERAS: dict[str, int | str] = {"quadruped": 2, REACH_DUPLO[0]: "front_close"}
+# dm_control.manipulation.load's time limit (seconds).
+REACH_DUPLO_TIME_LIMIT = 10.0
+
+
+def _load_reach_duplo(time_limit: float) -> dm_env.Environment:
+    """``manipulation.load('reach_duplo_vision')`` with the built-in camera observable off.
+
+    We render the same ``front_close`` camera once per agent step ourselves (identical pixels);
+    the observable would render it again on every control step.
+    """
+    from dm_control import composer
+    from dm_control.manipulation import reach
+
+    task = reach.reach_duplo_vision()
+    task.observables["front_close"].enabled = False
+    return composer.Environment(task, time_limit=time_limit)
+
+
+class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
+    """A dm_control task observed through stacked RGB frames.
+
+    * observation: ``Box(0, 255, (3 * frame_stack, image_size, image_size), uint8)``, channel-first,
+      newest frame last (channels ``[-3:]``). On ``reset`` the stack is filled by repeating the first
+      frame (replay buffers rely on this rule). Frames come from ``physics.render`` of ``camera_id``.
+    * action: ``Box(-1, 1, float32)``, clipped and rescaled linearly to the dm_control action bounds;
+      each action is repeated ``action_repeat`` times with the rewards summed (stopping early if the
+      dm_env episode ends).
+    * episode end: dm_control's time limit (``last()`` with discount 1) gives ``truncated=True``;
+      ``last()`` with discount 0 gives ``terminated=True``. ``max_episode_steps`` (also in
+      ``spec``) is that limit in agent steps: 1000 / ``action_repeat`` = 500 for every suite task
+      but the lqr ones (no limit, ``None``); 125 for reach_duplo.
+    * info: ``"state"``, the flat float32 proprioceptive observation of dm_control (its keys in
+      ``observation_spec()`` order, see ``state_keys``), and on ``step`` the ``"discount"``.
+    * seeding: ``reset(seed=s)`` re-seeds the task's random state in place (as
+      ``task_kwargs={'random': s}`` would), so equal seeds give equal episodes; ``reset()`` keeps
+      drawing from the current random state.
+
+    :param domain: dm_control suite domain, or ``"manipulation"`` for ``task="reach_duplo"``.
+    :param task: the suite task name.
+    :param image_size: height and width of each frame.
+    :param action_repeat: physics control steps per agent step.
+    :param frame_stack: frames per observation.
+    :param camera_id: camera index or name; ``None``: 2 for quadruped, ``front_close`` for
+        reach_duplo, else 0.
+    :param fast_render: render without shadows and reflections (:data:`FAST_RENDER_FLAGS`).
+    :param time_limit: episode length in seconds of simulated time; ``None``: dm_control's default.
+    :param render_mode: ``"rgb_array"`` (``render()`` returns the newest frame, HWC) or ``None``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(
+        self,
+        domain: str,
+        task: str,
+        image_size: int = 84,
+        action_repeat: int = 2,
+        frame_stack: int = 3,
+        camera_id: int | str | None = None,
+        fast_render: bool = False,
+        time_limit: float | None = None,
+        render_mode: str | None = "rgb_array",
+    ) -> None:
+        for name, value in (
+            ("image_size", image_size),
+            ("action_repeat", action_repeat),
+            ("frame_stack", frame_stack),
+        ):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if (domain, task) == REACH_DUPLO:
+            time_limit = REACH_DUPLO_TIME_LIMIT if time_limit is None else time_limit
+            self._env = _load_reach_duplo(time_limit)
+            self._random = self._env.random_state
+            control_steps = time_limit / self._env.control_timestep()
+        else:
+            task_kwargs = {} if time_limit is None else {"time_limit": time_limit}
+            self._env = suite.load(domain, task, task_kwargs=task_kwargs)
+            self._random = self._env.task.random
+            # the suite keeps its time limit, in control steps, only here (inf for lqr)
+            control_steps = self._env._step_limit
+        self.max_episode_steps = (
+            None if math.isinf(control_steps) else math.ceil(round(control_steps, 6) / action_repeat)
+        )
+
+        spec = self._env.action_spec()
+        self._action_low = spec.minimum.astype(np.float64)
+        self._action_scale = (spec.maximum - spec.minimum).astype(np.float64) / 2.0
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=spec.shape, dtype=np.float32)
+        self.observation_space = gym.spaces.Box(0, 255, (3 * frame_stack, image_size, image_size), np.uint8)
+        self.state_keys: tuple[str, ...] = tuple(self._env.observation_spec())
+
+        self.domain, self.task = domain, task
+        self.image_size, self.action_repeat, self.frame_stack = image_size, action_repeat, frame_stack
+        self.camera_id = DEFAULT_CAMERAS.get(domain, 0) if camera_id is None else camera_id
+        self.fast_render = fast_render
+        self._render_flags = FAST_RENDER_FLAGS if fast_render else None
+        self.render_mode = render_mode
+        self.metadata = {
+            **self.metadata,
+            "render_fps": round(1.0 / (self._env.control_timestep() * action_repeat)),
+        }
+
+        self._camera: engine.Camera | None = None
+        self._frames: deque[np.ndarray] = deque(maxlen=frame_stack)
+        self._needs_reset = True
+        self._closed = False
+
+    @property
+    def dm_env(self) -> dm_env.Environment:
+        """The wrapped dm_control environment."""
+        return self._env
+
+    def _render_frame(self) -> np.ndarray:
+        image = self._camera.render(render_flag_overrides=self._render_flags)
+        return np.ascontiguousarray(image.transpose(2, 0, 1))  # the camera reuses its buffer: copy
+
+    def _state(self, observation: dict[str, Any]) -> np.ndarray:
+        return np.concatenate([np.asarray(observation[k], np.float32).ravel() for k in self.state_keys])
+
+    def _observation(self) -> np.ndarray:
+        return np.concatenate(self._frames, axis=0)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self._random.seed(seed)
+        time_step = self._env.reset()
+        # reach_duplo recompiles its physics on every reset: the camera must follow it
+        self._camera = engine.Camera(self._env.physics, self.image_size, self.image_size, self.camera_id)
+        frame = self._render_frame()
+        self._frames.extend([frame] * self.frame_stack)
+        self._needs_reset = False
+        return self._observation(), {"state": self._state(time_step.observation)}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._needs_reset:
+            raise RuntimeError("the episode has ended (or never started): call reset() first")
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        dm_action = self._action_low + (action + 1.0) * self._action_scale
+        reward, discount = 0.0, 1.0
+        for _ in range(self.action_repeat):
+            time_step = self._env.step(dm_action)
+            reward += time_step.reward
+            discount *= time_step.discount
+            if time_step.last():
+                break
+        self._frames.append(self._render_frame())
+        terminated = time_step.last() and time_step.discount == 0.0
+        truncated = time_step.last() and not terminated
+        self._needs_reset = time_step.last()
+        info = {"state": self._state(time_step.observation), "discount": float(discount)}
+        return self._observation(), float(reward), terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """The newest frame as ``(image_size, image_size, 3)`` uint8, or ``None`` without render_mode."""
+        if self.render_mode is None or not self._frames:
+            return None
+        return self._frames[-1].transpose(1, 2, 0).copy()
+
+    def close(self) -> None:
+        """Free the MuJoCo data and rendering context (the env is unusable afterwards)."""
+        if self._closed:
+            return
+        self._camera = None
+        if isinstance(self._env, control.Environment):
+            self._env.physics.free()  # the suite's close() is a no-op
+        else:
+            self._env.close()
+        self._closed = True

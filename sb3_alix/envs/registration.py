@@ -1,0 +1,169 @@
+"""Gymnasium ids of the sb3_alix tasks, their paper groupings, and id validation.
+
+Registering imports neither dm_control nor MuJoCo: the suite's task list is spelled out here (a test
+checks it against ``dm_control.suite.ALL_TASKS``) and the entry points are imported by ``gym.make``.
+
+Time limits: the envs end their episodes themselves (dm_control's own time limit for DMC, a step
+count for the fixtures) and report it as ``truncated=True``. The ids are therefore registered
+*without* ``max_episode_steps``, so ``gym.make`` adds no ``TimeLimit`` that would fire on the same
+step; instead every env fills ``env.spec.max_episode_steps`` with its real limit in agent steps
+(:class:`SelfTruncatingMixin`), which is what SB3 (``TimeFeatureWrapper``) and rl-zoo3 read.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+
+import gymnasium as gym
+from gymnasium.envs.registration import EnvSpec
+
+# dm_control.suite.ALL_TASKS (dm-control 1.0.52), as (domain, task).
+DMC_SUITE_TASKS: tuple[tuple[str, str], ...] = (
+    ("acrobot", "swingup"),
+    ("acrobot", "swingup_sparse"),
+    ("ball_in_cup", "catch"),
+    ("cartpole", "balance"),
+    ("cartpole", "balance_sparse"),
+    ("cartpole", "swingup"),
+    ("cartpole", "swingup_sparse"),
+    ("cartpole", "two_poles"),
+    ("cartpole", "three_poles"),
+    ("cheetah", "run"),
+    ("dog", "stand"),
+    ("dog", "walk"),
+    ("dog", "trot"),
+    ("dog", "run"),
+    ("dog", "fetch"),
+    ("finger", "spin"),
+    ("finger", "turn_easy"),
+    ("finger", "turn_hard"),
+    ("fish", "upright"),
+    ("fish", "swim"),
+    ("hopper", "stand"),
+    ("hopper", "hop"),
+    ("humanoid", "stand"),
+    ("humanoid", "walk"),
+    ("humanoid", "run"),
+    ("humanoid", "run_pure_state"),
+    ("humanoid_CMU", "stand"),
+    ("humanoid_CMU", "walk"),
+    ("humanoid_CMU", "run"),
+    ("lqr", "lqr_2_1"),
+    ("lqr", "lqr_6_2"),
+    ("manipulator", "bring_ball"),
+    ("manipulator", "bring_peg"),
+    ("manipulator", "insert_ball"),
+    ("manipulator", "insert_peg"),
+    ("pendulum", "swingup"),
+    ("point_mass", "easy"),
+    ("point_mass", "hard"),
+    ("quadruped", "walk"),
+    ("quadruped", "run"),
+    ("quadruped", "escape"),
+    ("quadruped", "fetch"),
+    ("reacher", "easy"),
+    ("reacher", "hard"),
+    ("stacker", "stack_2"),
+    ("stacker", "stack_4"),
+    ("swimmer", "swimmer6"),
+    ("swimmer", "swimmer15"),
+    ("walker", "stand"),
+    ("walker", "walk"),
+    ("walker", "run"),
+)
+
+# The manipulation task of the paper, built from dm_control.manipulation's reach_duplo_vision.
+REACH_DUPLO = ("manipulation", "reach_duplo")
+
+
+def dmc_env_id(domain: str, task: str) -> str:
+    """``dmc-<domain>-<task>`` with underscores as hyphens, e.g. ``dmc-finger-turn-easy``."""
+    return f"dmc-{domain}-{task}".replace("_", "-")
+
+
+_DMC_KWARGS: dict[str, dict[str, str]] = {
+    dmc_env_id(domain, task): {"domain": domain, "task": task} for domain, task in DMC_SUITE_TASKS
+}
+_DMC_KWARGS["dmc-reach-duplo"] = {"domain": REACH_DUPLO[0], "task": REACH_DUPLO[1]}
+
+DMC_TASKS: list[str] = list(_DMC_KWARGS)
+"""Every DMC pixel id: all of ``dm_control.suite.ALL_TASKS`` plus ``dmc-reach-duplo``."""
+
+
+def _paper_ids(names: str) -> list[str]:
+    # The paper's short names; its "cup_catch" is the suite's ball_in_cup domain.
+    names = ["ball_in_cup_catch" if name == "cup_catch" else name for name in names.split()]
+    return ["dmc-" + name.replace("_", "-") for name in names]
+
+
+PAPER_MEDIUM_TASKS: list[str] = _paper_ids(
+    "acrobot_swingup cartpole_swingup_sparse cheetah_run finger_turn_easy finger_turn_hard hopper_hop "
+    "quadruped_run quadruped_walk reach_duplo reacher_easy reacher_hard walker_run"
+)
+PAPER_HARD_TASKS: list[str] = _paper_ids("humanoid_walk humanoid_stand humanoid_run")
+EASY_TASKS: list[str] = _paper_ids(
+    "cartpole_balance cartpole_balance_sparse cartpole_swingup cup_catch finger_spin hopper_stand "
+    "pendulum_swingup walker_stand walker_walk"
+)
+
+_FIXTURE_KWARGS: dict[str, dict[str, bool]] = {
+    "pixel-reach": {"discrete": False},
+    "pixel-reach-discrete": {"discrete": True},
+}
+FIXTURE_TASKS: list[str] = list(_FIXTURE_KWARGS)
+"""The cheap numpy pixel tasks of :mod:`sb3_alix.envs.fixtures`."""
+
+SB3_ALIX_ENV_IDS: list[str] = DMC_TASKS + FIXTURE_TASKS
+
+
+def register_envs() -> None:
+    """Register every sb3_alix id with gymnasium; ids already registered are left as they are."""
+    entries = [(env_id, "sb3_alix.envs.dmc:DMCPixelEnv", kw) for env_id, kw in _DMC_KWARGS.items()]
+    entries += [
+        (env_id, "sb3_alix.envs.fixtures:PixelReachEnv", kw) for env_id, kw in _FIXTURE_KWARGS.items()
+    ]
+    for env_id, entry_point, kwargs in entries:
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, kwargs=kwargs)
+
+
+def check_env_id(env_id: str) -> str:
+    """Return ``env_id`` if gymnasium knows it, else raise ``ValueError`` naming the closest ids."""
+    if env_id in gym.registry:
+        return env_id
+    ours = difflib.get_close_matches(env_id, SB3_ALIX_ENV_IDS, n=5, cutoff=0.6)
+    others = [
+        i for i in difflib.get_close_matches(env_id, list(gym.registry), n=5, cutoff=0.6) if i not in ours
+    ]
+    matches = (ours + others)[:5]
+    hint = (
+        f"closest valid ids: {', '.join(matches)}"
+        if matches
+        else "DMC ids look like 'dmc-cheetah-run' (see sb3_alix.envs.DMC_TASKS), fixtures are "
+        f"{', '.join(FIXTURE_TASKS)}"
+    )
+    raise ValueError(f"unknown environment id {env_id!r}; {hint}")
+
+
+class SelfTruncatingMixin:
+    """For envs that truncate episodes themselves: ``spec.max_episode_steps`` reports that limit.
+
+    ``gym.make`` assigns ``env.unwrapped.spec`` after construction; this fills in the instance's
+    ``max_episode_steps`` (agent steps, ``None`` for unlimited) so wrappers and SB3 see it, while the
+    registered spec keeps ``None`` and no ``TimeLimit`` wrapper is added.
+    """
+
+    max_episode_steps: int | None = None
+    _spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        if value is not None and value.max_episode_steps is None:
+            value = copy.copy(value)
+            value.max_episode_steps = self.max_episode_steps
+        self._spec = value
