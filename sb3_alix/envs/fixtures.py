@@ -44,6 +44,8 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     :param frame_stack: frames per observation.
     :param episode_length: steps per episode.
     :param grayscale: one luma channel per frame (Atari-like, e.g. with ``frame_stack=4``).
+    :param random_goal: a new goal each episode; ``False`` keeps it at the centre (an easier task:
+        the policy still has to find the agent in the image).
     :param render_mode: ``"rgb_array"`` (``render()`` returns the newest RGB frame, HWC) or ``None``.
     """
 
@@ -61,6 +63,7 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         frame_stack: int = 3,
         episode_length: int = 50,
         grayscale: bool = False,
+        random_goal: bool = True,
         render_mode: str | None = "rgb_array",
     ) -> None:
         if image_size < 8:
@@ -71,7 +74,7 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
             )
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.discrete, self.grayscale = discrete, grayscale
+        self.discrete, self.grayscale, self.random_goal = discrete, grayscale, random_goal
         self.image_size, self.frame_stack, self.episode_length = image_size, frame_stack, episode_length
         self.max_episode_steps = episode_length
         self.render_mode = render_mode
@@ -119,7 +122,7 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self._agent = self.np_random.uniform(-self.start_range, self.start_range, 2)
-        self._goal = self.np_random.uniform(-self.start_range, self.start_range, 2)
+        self._goal = self.np_random.uniform(-self.start_range, self.start_range, 2) * self.random_goal
         self._steps = 0
         self._draw()
         self._frames.extend([self._frames[-1]] * (self.frame_stack - 1))
