@@ -74,13 +74,15 @@ def main() -> None:
     encoders = variants()
     obs = th.rand(args.batch, 9, 84, 84)
     times: dict[str, list[float]] = {name: [] for name in encoders}
-    for name, enc in encoders.items():  # warm-up
+    for enc in encoders.values():  # warm-up
         step(enc, obs)
     for _ in range(args.repeats):
         for name, enc in encoders.items():
             times[name].append(step(enc, obs))
     base = statistics.median(times["plain (no regulariser)"])
-    print(f"DrQ-v2 encoder forward+backward, batch {args.batch}, torch {th.__version__}, {th.get_num_threads()} threads")
+    print(
+        f"DrQ-v2 encoder forward+backward, batch {args.batch}, torch {th.__version__}, {th.get_num_threads()} threads"
+    )
     print(f"{'variant':<30}{'ms (median)':>12}{'x plain':>9}")
     for name, ts in times.items():
         med = statistics.median(ts)

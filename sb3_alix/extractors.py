@@ -147,7 +147,9 @@ class ALIXCnn(BaseFeaturesExtractor):
 
 
 def _check_image_space(space: gym.Space, normalized_image: bool) -> None:
-    expected = "a channel-first image Box (C, H, W) of uint8 in [0, 255], e.g. (9, 84, 84) for 3 stacked RGB frames"
+    expected = (
+        "a channel-first image Box (C, H, W) of uint8 in [0, 255], e.g. (9, 84, 84) for 3 stacked RGB frames"
+    )
     if not isinstance(space, gym.spaces.Box) or len(space.shape) != 3:
         raise ValueError(f"ALIXCnn needs {expected}; got {space}")
     if not is_image_space(space, check_channels=False, normalized_image=normalized_image):

@@ -273,7 +273,9 @@ def _neighbour_differences(grad_map: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     return th.stack(neighbours), grad_map
 
 
-def nd_score(grad: th.Tensor, form: str = "released", eps: float = 1e-20, batch_mean: bool = True) -> th.Tensor:
+def nd_score(
+    grad: th.Tensor, form: str = "released", eps: float = 1e-20, batch_mean: bool = True
+) -> th.Tensor:
     """Normalised discontinuity (ND) of a gradient (or feature) map ``(B, C, H, W)``.
 
     Both forms first average over the batch (``batch_mean``, as the released code does) and use
@@ -393,7 +395,9 @@ class AdaptiveShift(nn.Module):
         t = steps.clamp(min=1).to(self.S.dtype)
         denom = (v / (1 - beta2**t)).sqrt() + self.eps
         update = self.lr * (m / (1 - beta1**t)) / denom
-        new_s = (self.S - th.where(finite, update, th.zeros_like(update))).clamp(self.min_shift, self.max_shift)
+        new_s = (self.S - th.where(finite, update, th.zeros_like(update))).clamp(
+            self.min_shift, self.max_shift
+        )
         self.S.copy_(new_s)
         self.adam_m.copy_(m)
         self.adam_v.copy_(v)

@@ -8,7 +8,9 @@ import re
 from collections.abc import Callable
 
 _CALL = re.compile(r"^\s*(\w+)\s*\((.*)\)\s*$")
-FORMS = "a number, 'linear(init, final, duration)' or 'step_linear(init, final1, duration1, final2, duration2)'"
+FORMS = (
+    "a number, 'linear(init, final, duration)' or 'step_linear(init, final1, duration1, final2, duration2)'"
+)
 
 
 def parse_schedule(spec: str | float) -> Callable[[int], float]:

@@ -12,7 +12,7 @@ from typing import Any
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_alix.envs import check_env_id
+from sb3_alix.envs import check_env_id  # noqa: F401  (re-exported for train.py)
 from sb3_alix.schedules import parse_schedule
 from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug
 

@@ -113,8 +113,15 @@ def test_each_variant_runs_on_fixture(cls):
 @pytest.mark.parametrize("cls", VARIANTS, ids=[c.__name__ for c in VARIANTS])
 def test_each_variant_runs_on_real_dmc(cls):
     env = gym.make("dmc-cheetah-run", fast_render=True)
-    model = cls("CnnPolicy", env, buffer_size=1000, learning_starts=100, batch_size=8, seed=0,
-                policy_kwargs=dict(hidden_dim=64))
+    model = cls(
+        "CnnPolicy",
+        env,
+        buffer_size=1000,
+        learning_starts=100,
+        batch_size=8,
+        seed=0,
+        policy_kwargs=dict(hidden_dim=64),
+    )
     model.learn(200)
     assert model.num_timesteps == 200 and model._n_updates == 50
     assert model.replay_buffer.size() > 0
@@ -131,9 +138,13 @@ def test_save_load_round_trip_and_identical_continuation(tmp_path):
     loaded.load_replay_buffer(tmp_path / "buffer")
 
     obs = model.observation_space.sample()[None]
-    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
+    )
     for name in ("S", "adam_m", "adam_v", "adam_steps"):
-        assert th.equal(getattr(model.encoder.adaptive_shift, name), getattr(loaded.encoder.adaptive_shift, name))
+        assert th.equal(
+            getattr(model.encoder.adaptive_shift, name), getattr(loaded.encoder.adaptive_shift, name)
+        )
     for opt_name in ("actor", "critic"):
         a = getattr(model, opt_name).optimizer.state_dict()["state"]
         b = getattr(loaded, opt_name).optimizer.state_dict()["state"]
@@ -158,9 +169,13 @@ def test_bad_configurations_fail_clearly():
     with pytest.raises(AssertionError, match="only supports"):
         TD3ALIX("CnnPolicy", gym.make("pixel-reach-discrete"), **SMALL)
     with pytest.raises(ValueError, match="conflicts"):
-        TD3ALIX("CnnPolicy", gym.make("pixel-reach"), regularizer="none",
-                policy_kwargs=dict(encoder_kwargs=dict(regularizer="alix")))
+        TD3ALIX(
+            "CnnPolicy",
+            gym.make("pixel-reach"),
+            regularizer="none",
+            policy_kwargs=dict(encoder_kwargs=dict(regularizer="alix")),
+        )
     with pytest.raises(ValueError, match="linear"):
         TD3ALIX("CnnPolicy", gym.make("pixel-reach"), std_schedule="linear(1.0, 0.1)", **SMALL)
-    with pytest.raises(ValueError, match="channel-first image"):
+    with pytest.raises(ValueError, match="3-D uint8 Box observation space"):
         TD3ALIX("CnnPolicy", gym.make("Pendulum-v1"), **SMALL)

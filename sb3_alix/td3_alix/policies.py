@@ -98,7 +98,9 @@ class TD3ALIXPolicy(BasePolicy):
     ) -> None:
         encoder_kwargs = dict(encoder_kwargs or {})
         if "projection" in encoder_kwargs or "features_dim" in encoder_kwargs:
-            raise ValueError("encoder_kwargs may not set projection/features_dim: the trunks do (use features_dim)")
+            raise ValueError(
+                "encoder_kwargs may not set projection/features_dim: the trunks do (use features_dim)"
+            )
         super().__init__(
             observation_space,
             action_space,

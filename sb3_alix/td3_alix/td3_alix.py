@@ -210,7 +210,9 @@ class TD3ALIX(OffPolicyAlgorithm):
         progress_bar: bool = False,
     ):
         tb_log_name = tb_log_name or type(self).__name__
-        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        return super().learn(
+            total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
+        )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "encoder", "actor", "critic", "critic_target", "_std_at"]
