@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 
 import sb3_alix.envs  # noqa: F401  (env ids)
@@ -179,3 +180,24 @@ def test_bad_configurations_fail_clearly():
         TD3ALIX("CnnPolicy", gym.make("pixel-reach"), std_schedule="linear(1.0, 0.1)", **SMALL)
     with pytest.raises(ValueError, match="3-D uint8 Box observation space"):
         TD3ALIX("CnnPolicy", gym.make("Pendulum-v1"), **SMALL)
+
+
+def test_td3_alix_learns_the_fixture_task():
+    """pixel-reach with the goal at the centre: uniform random actions score 12.9 +- 4.6 and the
+    scripted greedy policy 48.7 +- 0.6 (of 50). A-LIX must clearly beat random within 3000 steps."""
+    env_kwargs = dict(random_goal=False)
+    model = TD3ALIX(
+        "CnnPolicy",
+        gym.make("pixel-reach", **env_kwargs),
+        seed=0,
+        buffer_size=10_000,
+        learning_starts=500,
+        batch_size=32,
+        train_freq=1,
+        learning_rate=3e-4,
+        std_schedule="linear(1.0,0.1,3000)",
+        policy_kwargs=dict(hidden_dim=128),
+    )
+    model.learn(3000)
+    mean, _ = evaluate_policy(model, gym.make("pixel-reach", **env_kwargs), n_eval_episodes=10, warn=False)
+    assert mean > 25.0, f"TD3ALIX scored {mean:.1f} after 3000 steps (random 12.9, scripted 48.7)"
