@@ -58,7 +58,7 @@ dmc-cartpole-balance: &easy
   std_schedule: linear(1.0,0.1,100000)
 dmc-cartpole-balance-sparse: *easy
 dmc-cartpole-swingup: *easy
-dmc-cup-catch: *easy
+dmc-ball-in-cup-catch: *easy  # the paper's cup_catch
 dmc-finger-spin: *easy
 dmc-hopper-stand: *easy
 dmc-pendulum-swingup: *easy
