@@ -82,17 +82,16 @@ def _axis_slice(t: th.Tensor, dim: int, start: int, stop: int) -> th.Tensor:
     return t.narrow(dim, start, stop - start)
 
 
-def _mix_axis(z: th.Tensor, shift: float, dim: int) -> th.Tensor:
-    """``out[i] = (1 - a) z[clamp(i + f)] + a z[clamp(i + f + 1)]`` along ``dim``, ``f = floor(shift)``.
+def _mix_axis(z: th.Tensor, f: int, a: float | th.Tensor, dim: int, out: th.Tensor) -> th.Tensor:
+    """``out[i] = (1 - a) z[clamp(i + f)] + a z[clamp(i + f + 1)]`` along ``dim``.
 
-    Interior positions are one ``lerp`` of two offset views; positions whose both taps clamp to
-    a border are copies of that border (replicate padding without building a padded map).
+    ``f`` is the integer part of the shift, ``a`` its fraction (a float, or a ``(n, 1, 1, 1)``
+    tensor of per-sample fractions). Interior positions are one ``lerp`` of two offset views;
+    positions whose both taps clamp to a border copy that border (replicate padding without a
+    padded map). Needs ``-(n - 1) <= f <= n - 2``.
     """
     n = z.shape[dim]
-    f = math.floor(shift)
-    a = shift - f
     lo, hi = max(0, -f), min(n - 1, n - 2 - f)  # outputs whose two taps are both inside
-    out = th.empty_like(z)
     th.lerp(
         _axis_slice(z, dim, lo + f, hi + f + 1),
         _axis_slice(z, dim, lo + f + 1, hi + f + 2),
@@ -100,39 +99,45 @@ def _mix_axis(z: th.Tensor, shift: float, dim: int) -> th.Tensor:
         out=_axis_slice(out, dim, lo, hi + 1),
     )
     if lo > 0:
-        _axis_slice(out, dim, 0, lo).copy_(_axis_slice(z, dim, 0, 1).expand_as(_axis_slice(out, dim, 0, lo)))
+        edge = _axis_slice(out, dim, 0, lo)
+        edge.copy_(_axis_slice(z, dim, 0, 1).expand_as(edge))
     if hi < n - 1:
         edge = _axis_slice(out, dim, hi + 1, n)
         edge.copy_(_axis_slice(z, dim, n - 1, n).expand_as(edge))
     return out
 
 
-def _mix_axis_adjoint(g: th.Tensor, shift: float, dim: int) -> th.Tensor:
-    """The transpose of :func:`_mix_axis`: scatter each output gradient back onto its two taps."""
+def _mix_axis_adjoint(g: th.Tensor, f: int, a: float | th.Tensor, dim: int, out: th.Tensor) -> th.Tensor:
+    """The transpose of :func:`_mix_axis`: each output gradient goes back onto its two taps."""
     n = g.shape[dim]
-    f = math.floor(shift)
-    a = shift - f
     lo, hi = max(0, -f), min(n - 1, n - 2 - f)
     first, last = lo + f, hi + f + 1  # input positions read by the interior outputs
-    grad = th.empty_like(g)
     if first > 0:
-        _axis_slice(grad, dim, 0, first).zero_()
+        _axis_slice(out, dim, 0, first).zero_()
     if last < n - 1:
-        _axis_slice(grad, dim, last + 1, n).zero_()
+        _axis_slice(out, dim, last + 1, n).zero_()
     if last - first >= 2:  # positions read as the right tap of i - 1 and the left tap of i
         th.lerp(
             _axis_slice(g, dim, first + 1 - f, last - f),
             _axis_slice(g, dim, first - f, last - 1 - f),
             a,
-            out=_axis_slice(grad, dim, first + 1, last),
+            out=_axis_slice(out, dim, first + 1, last),
         )
-    th.mul(_axis_slice(g, dim, lo, lo + 1), 1 - a, out=_axis_slice(grad, dim, first, first + 1))
-    th.mul(_axis_slice(g, dim, hi, hi + 1), a, out=_axis_slice(grad, dim, last, last + 1))
+    th.mul(_axis_slice(g, dim, lo, lo + 1), 1 - a, out=_axis_slice(out, dim, first, first + 1))
+    th.mul(_axis_slice(g, dim, hi, hi + 1), a, out=_axis_slice(out, dim, last, last + 1))
     if lo > 0:
-        _axis_slice(grad, dim, 0, 1).add_(_axis_slice(g, dim, 0, lo).sum(dim, keepdim=True))
+        _axis_slice(out, dim, 0, 1).add_(_axis_slice(g, dim, 0, lo).sum(dim, keepdim=True))
     if hi < n - 1:
-        _axis_slice(grad, dim, n - 1, n).add_(_axis_slice(g, dim, hi + 1, n).sum(dim, keepdim=True))
-    return grad
+        _axis_slice(out, dim, n - 1, n).add_(_axis_slice(g, dim, hi + 1, n).sum(dim, keepdim=True))
+    return out
+
+
+def _mix_2d(z: th.Tensor, fx: int, ax, fy: int, ay, adjoint: bool, out: th.Tensor) -> th.Tensor:
+    """Both axes of the mix (x then y), or of its adjoint (y then x), writing into ``out``."""
+    tmp = th.empty_like(z)
+    if adjoint:
+        return _mix_axis_adjoint(_mix_axis_adjoint(z, fy, ay, -2, tmp), fx, ax, -1, out)
+    return _mix_axis(_mix_axis(z, fx, ax, -1, tmp), fy, ay, -2, out)
 
 
 class _SharedShiftMix(th.autograd.Function):
@@ -142,13 +147,50 @@ class _SharedShiftMix(th.autograd.Function):
 
     @staticmethod
     def forward(ctx, z: th.Tensor, dx: float, dy: float) -> th.Tensor:  # type: ignore[override]
-        ctx.dx, ctx.dy = dx, dy
-        return _mix_axis(_mix_axis(z, dx, -1), dy, -2)
+        fx, fy = math.floor(dx), math.floor(dy)
+        ctx.args = (fx, dx - fx, fy, dy - fy)
+        return _mix_2d(z, *ctx.args, adjoint=False, out=th.empty_like(z))
 
     @staticmethod
     def backward(ctx, grad: th.Tensor):  # type: ignore[override]
-        grad = _mix_axis_adjoint(grad.contiguous(), ctx.dy, -2)
-        return _mix_axis_adjoint(grad, ctx.dx, -1), None, None
+        return _mix_2d(grad.contiguous(), *ctx.args, adjoint=True, out=th.empty_like(grad)), None, None
+
+
+class _PerSampleShiftMix(th.autograd.Function):
+    """LIX with a shift per sample: the batch is permuted so that samples sharing the integer
+    parts of their shifts are contiguous; each such group is mixed like :class:`_SharedShiftMix`
+    with per-sample fractions. Costs two extra gathers of the map over the shared form.
+    """
+
+    @staticmethod
+    def forward(ctx, z: th.Tensor, shift: th.Tensor) -> th.Tensor:  # type: ignore[override]
+        floors = shift.floor()
+        fracs = (shift - floors).to(z.dtype)
+        floors = floors.long()
+        offset = floors - floors.min(0).values  # >= 0, so a lexicographic key is easy
+        key = offset[:, 0] * (int(offset[:, 1].max()) + 1) + offset[:, 1]
+        order = th.argsort(key, stable=True)
+        floors, fracs = floors[order], fracs[order]
+        ctx.save_for_backward(order, floors, fracs)
+        return _PerSampleShiftMix._apply(z, order, floors, fracs, adjoint=False)
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
+        return _PerSampleShiftMix._apply(grad.contiguous(), *ctx.saved_tensors, adjoint=True), None
+
+    @staticmethod
+    def _apply(z: th.Tensor, order: th.Tensor, floors: th.Tensor, fracs: th.Tensor, adjoint: bool) -> th.Tensor:
+        grouped = z.index_select(0, order)
+        mixed = th.empty_like(grouped)
+        _, sizes = th.unique_consecutive(floors, dim=0, return_counts=True)
+        start = 0
+        for size in sizes.tolist():
+            part = slice(start, start + size)
+            fx, fy = floors[start].tolist()
+            ax, ay = fracs[part, 0].view(-1, 1, 1, 1), fracs[part, 1].view(-1, 1, 1, 1)
+            _mix_2d(grouped[part], fx, ax, fy, ay, adjoint, out=mixed[part])
+            start += size
+        return th.empty_like(z).index_copy_(0, order, mixed)
 
 
 def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
@@ -158,10 +200,11 @@ def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
     ``j + dx``, reading a replicate-padded map (so borders never mix with zeros).
 
     The mix is separable. With one shift for the batch (the released code's choice) it runs as
-    two ``lerp`` passes over offset views with a hand-written adjoint (:class:`_SharedShiftMix`).
-    With a shift per sample it is ``A_y @ z @ A_x^T`` with each sample's sparse interpolation
-    matrices (:func:`interpolation_matrices`), whose autograd backward is the exact adjoint.
-    Both are exact; ``benchmarks/bench_layers.py`` compares them with ``grid_sample``.
+    two ``lerp`` passes over offset views with a hand-written adjoint (:class:`_SharedShiftMix`);
+    with a shift per sample, the same per group of samples sharing the shifts' integer parts
+    (:class:`_PerSampleShiftMix`). Shifts as large as the map fall back to ``A_y @ z @ A_x^T`` with
+    the interpolation matrices of :func:`interpolation_matrices`. All forms are exact (tests
+    compare them); ``benchmarks/bench_layers.py`` times them against ``grid_sample``.
 
     :param z: feature map ``(B, C, H, W)``.
     :param shift: ``(2,)`` = ``(dx, dy)`` in pixels shared by the batch, or ``(B, 2)`` per sample.
@@ -176,6 +219,9 @@ def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
         shift = shift.expand(z.shape[0], 2)  # shifts as large as the map: the general form
     if shift.shape == (z.shape[0], 2):
         shift = shift.to(device=z.device, dtype=z.dtype)
+        limit = th.tensor([width - 1, height - 1], device=z.device, dtype=z.dtype)
+        if bool((shift.abs() < limit).all()):
+            return _PerSampleShiftMix.apply(z, shift)
         a_y = interpolation_matrices(height, shift[:, 1]).unsqueeze(1)  # (B, 1, H, H)
         a_x = interpolation_matrices(width, shift[:, 0]).unsqueeze(1)  # (B, 1, W, W)
         return a_y @ z @ a_x.transpose(-1, -2)

@@ -15,6 +15,7 @@ from sb3_alix.layers import (
     NDProbe,
     RandomShift,
     dual_updates_paused,
+    interpolation_matrices,
     lix_shift,
     nd_score,
     regularization,
@@ -98,6 +99,22 @@ def test_lix_shared_shift_form_equals_per_sample_form(size):
         (g_shared,) = th.autograd.grad(shared, z, g)
         (g_per_sample,) = th.autograd.grad(per_sample, z, g)
         assert th.allclose(g_shared, g_per_sample, atol=1e-12)
+
+
+def test_lix_per_sample_grouped_form_equals_matrix_form():
+    """Per-sample shifts (grouped by integer parts, lerp passes) against A_y @ z @ A_x^T."""
+    gen = th.Generator().manual_seed(0)
+    z = th.randn(40, 2, 9, 7, dtype=th.float64, generator=gen, requires_grad=True)
+    shifts = (th.rand(40, 2, generator=gen, dtype=th.float64) * 2 - 1) * 2.9  # many groups
+    a_y = interpolation_matrices(9, shifts[:, 1]).unsqueeze(1)
+    a_x = interpolation_matrices(7, shifts[:, 0]).unsqueeze(1)
+    expected = a_y @ z @ a_x.transpose(-1, -2)
+    got = lix_shift(z, shifts)
+    assert th.allclose(got, expected, atol=1e-12)
+    g = th.randn_like(got)
+    (g_got,) = th.autograd.grad(got, z, g)
+    (g_expected,) = th.autograd.grad(expected, z, g)
+    assert th.allclose(g_got, g_expected, atol=1e-12)
 
 
 def test_lix_rejects_bad_shapes():
