@@ -179,7 +179,9 @@ class _PerSampleShiftMix(th.autograd.Function):
         return _PerSampleShiftMix._apply(grad.contiguous(), *ctx.saved_tensors, adjoint=True), None
 
     @staticmethod
-    def _apply(z: th.Tensor, order: th.Tensor, floors: th.Tensor, fracs: th.Tensor, adjoint: bool) -> th.Tensor:
+    def _apply(
+        z: th.Tensor, order: th.Tensor, floors: th.Tensor, fracs: th.Tensor, adjoint: bool
+    ) -> th.Tensor:
         grouped = z.index_select(0, order)
         mixed = th.empty_like(grouped)
         _, sizes = th.unique_consecutive(floors, dim=0, return_counts=True)
