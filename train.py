@@ -32,7 +32,7 @@ from sb3_alix.zoo import (
 # the demo: real A-LIX on real pixels, budgets cut to minutes on this CPU (paper scale: 1.5M steps,
 # batch 256, 2000 seed steps, 1M buffer)
 DEMO_OVERRIDES = {
-    "n_timesteps": 3000,
+    "n_timesteps": 2000,
     "learning_starts": 1000,
     "batch_size": 64,
     "buffer_size": 10000,
