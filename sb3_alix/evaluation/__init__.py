@@ -1,0 +1,1 @@
+"""Evaluation: reference scores, aggregate metrics and reports."""

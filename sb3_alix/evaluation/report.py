@@ -1,0 +1,468 @@
+"""DMC evaluation report over rl-zoo3 log folders (tables in the paper's layout, rliable aggregates, plots).
+
+Usage::
+
+    python -m sb3_alix.evaluation.report --log-folder logs --algos td3_alix drqv2 \\
+        --envs dmc-cheetah-run dmc-walker-run --out report/
+
+Runs are read from ``<log-folder>/<algo>/<env>_<N>/evaluations.npz`` (rl-zoo3's ``EvalCallback``:
+``timesteps`` in agent steps, ``results`` of shape ``(n_evals, n_episodes)``). Checkpoints are in
+environment frames = agent steps x action repeat. A run's value at a checkpoint is the mean return of
+its last evaluation at or before the checkpoint; a run whose last evaluation lies before the checkpoint
+has no value there and is listed under "Missing / partial runs" instead of being averaged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+
+from sb3_alix.evaluation import aggregates
+from sb3_alix.evaluation.reference_dmc import (
+    ALGORITHMS,
+    HARD_CHECKPOINTS,
+    HARD_TASKS,
+    MEDIUM_CHECKPOINTS,
+    MEDIUM_TASKS,
+    PAPER_DMC_RESULTS,
+)
+
+matplotlib.use("Agg")
+
+DMC_ACTION_REPEAT = 2
+
+
+@dataclass(frozen=True)
+class Run:
+    """One rl-zoo3 run: mean evaluation return per evaluation, indexed by frames."""
+
+    algo: str
+    env: str
+    run_id: int
+    path: Path
+    frames: np.ndarray
+    returns: np.ndarray
+
+    def value_at(self, checkpoint: int) -> float | None:
+        """Mean return of the last evaluation at or before ``checkpoint`` frames; None if the run stops earlier."""
+        if self.frames.size == 0 or self.frames[-1] < checkpoint:
+            return None
+        return float(self.returns[np.searchsorted(self.frames, checkpoint, side="right") - 1])
+
+
+def default_checkpoints(env: str) -> tuple[int, ...]:
+    """The paper's checkpoints (frames) for ``env``: hard tasks 15M/30M, every other DMC task 1.5M/3M."""
+    return HARD_CHECKPOINTS if env in HARD_TASKS else MEDIUM_CHECKPOINTS
+
+
+def task_group(env: str, custom: bool) -> str:
+    """Table block of ``env``: the paper's ``medium``/``hard`` split, or ``custom`` for user checkpoints."""
+    if custom:
+        return "custom"
+    return "hard" if env in HARD_TASKS else "medium"
+
+
+def load_run(algo: str, env: str, run_id: int, path: Path, action_repeat: int) -> Run:
+    """Read one ``evaluations.npz``; raises ValueError naming the file when its arrays are malformed."""
+    with np.load(path) as data:
+        missing = {"timesteps", "results"} - set(data.files)
+        if missing:
+            raise ValueError(f"{path}: missing keys {sorted(missing)} (has {sorted(data.files)})")
+        steps = np.asarray(data["timesteps"], dtype=np.int64).reshape(-1)
+        results = np.asarray(data["results"], dtype=np.float64)
+    if results.ndim == 1:
+        results = results[:, None]
+    if results.ndim != 2 or results.shape[0] != steps.size:
+        raise ValueError(f"{path}: results shape {results.shape} does not match {steps.size} timesteps")
+    if np.any(np.diff(steps) < 0):
+        raise ValueError(f"{path}: timesteps are not sorted: {steps.tolist()}")
+    return Run(algo, env, run_id, path, steps * action_repeat, results.mean(axis=1))
+
+
+def load_runs(
+    log_folder: Path, algos: Sequence[str], envs: Sequence[str], action_repeat: int = DMC_ACTION_REPEAT
+) -> tuple[dict[tuple[str, str], list[Run]], list[str]]:
+    """All runs per ``(algo, env)`` sorted by run id, and notes on run folders without evaluations."""
+    runs: dict[tuple[str, str], list[Run]] = {}
+    notes: list[str] = []
+    for algo in algos:
+        for env in envs:
+            pattern = re.compile(rf"^{re.escape(env)}_(\d+)$")
+            found: list[Run] = []
+            folders = sorted((log_folder / algo).glob(f"{env}_*")) if (log_folder / algo).is_dir() else []
+            for folder in folders:
+                match = pattern.match(folder.name)
+                if match is None or not folder.is_dir():
+                    continue
+                npz = folder / "evaluations.npz"
+                if not npz.is_file():
+                    notes.append(
+                        f"`{algo}` / `{env}` run {match.group(1)}: no `evaluations.npz` in `{folder}`."
+                    )
+                    continue
+                found.append(load_run(algo, env, int(match.group(1)), npz, action_repeat))
+            if not found:
+                notes.append(f"`{algo}` / `{env}`: no runs under `{log_folder / algo}`.")
+            runs[(algo, env)] = sorted(found, key=lambda r: r.run_id)
+    return runs, notes
+
+
+def format_frames(frames: int) -> str:
+    """``1500000 -> '1.5M'``, ``20000 -> '20k'``."""
+    if frames >= 1_000_000:
+        return f"{frames / 1_000_000:g}M"
+    return f"{frames / 1_000:g}k" if frames >= 1_000 else str(frames)
+
+
+def _mean_std(values: Sequence[float]) -> str:
+    return f"{np.mean(values):.0f} ± {np.std(values):.0f}"
+
+
+class Report:
+    """Per-checkpoint values of every run plus the bookkeeping of what is missing."""
+
+    def __init__(
+        self,
+        runs: dict[tuple[str, str], list[Run]],
+        algos: Sequence[str],
+        envs: Sequence[str],
+        checkpoints: Sequence[int] | None,
+    ) -> None:
+        self.runs, self.algos, self.envs = runs, list(algos), list(envs)
+        self.custom = checkpoints is not None
+        self.checkpoints = {
+            env: tuple(sorted(checkpoints)) if checkpoints is not None else default_checkpoints(env)
+            for env in envs
+        }
+        self.n_stages = len(next(iter(self.checkpoints.values())))
+        self.missing: list[str] = []
+        max_seeds = max((len(r) for r in runs.values()), default=0)
+        for (algo, env), env_runs in runs.items():
+            for run in env_runs:
+                for ckpt in self.checkpoints[env]:
+                    if run.value_at(ckpt) is None:
+                        last = format_frames(int(run.frames[-1])) if run.frames.size else "none"
+                        self.missing.append(
+                            f"`{algo}` / `{env}` run {run.run_id}: last evaluation at {last} frames, before the "
+                            f"{format_frames(ckpt)}-frame checkpoint; excluded from that checkpoint's table "
+                            "cell, averages and aggregates."
+                        )
+            if 0 < len(env_runs) < max_seeds:
+                self.missing.append(
+                    f"`{algo}` / `{env}`: {len(env_runs)} runs, fewer than the {max_seeds} of the fullest "
+                    "algorithm/task; its cells rest on fewer seeds."
+                )
+
+    def values(self, algo: str, env: str, checkpoint: int) -> dict[int, float]:
+        """``run_id -> return`` of the runs of ``algo`` on ``env`` that reach ``checkpoint`` frames."""
+        out = {}
+        for run in self.runs[(algo, env)]:
+            value = run.value_at(checkpoint)
+            if value is not None:
+                out[run.run_id] = value
+        return out
+
+    def groups(self) -> dict[str, list[str]]:
+        """Table blocks (``medium``/``hard``/``custom``) with their envs, in command-line order."""
+        out: dict[str, list[str]] = {}
+        for env in self.envs:
+            out.setdefault(task_group(env, self.custom), []).append(env)
+        return out
+
+    def task_table(self, envs: list[str], checkpoint_index: int) -> list[str]:
+        """Markdown table: rows tasks, columns the paper's baselines then our algorithms, plus an average row."""
+        header = [f"{a} (paper)" for a in ALGORITHMS] + [f"{a} (ours)" for a in self.algos]
+        ckpts = {env: self.checkpoints[env][checkpoint_index] for env in envs}
+        lines = ["| Task | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
+        paper_means: dict[str, list[float | None]] = {a: [] for a in ALGORITHMS}
+        our_means: dict[str, list[float | None]] = {a: [] for a in self.algos}
+        partial = {a: False for a in self.algos}
+        for env in envs:
+            cells = []
+            for algo in ALGORITHMS:
+                entry = PAPER_DMC_RESULTS[algo].get(env, {}).get(ckpts[env])
+                paper_means[algo].append(None if entry is None else entry[0])
+                cells.append("—" if entry is None else f"{entry[0]:.0f} ± {entry[1]:.0f}")
+            for algo in self.algos:
+                vals = list(self.values(algo, env, ckpts[env]).values())
+                our_means[algo].append(float(np.mean(vals)) if vals else None)
+                n_runs = len(self.runs[(algo, env)])
+                cell = _mean_std(vals) if vals else "missing"
+                partial[algo] |= len(vals) < n_runs
+                cells.append(cell + (f" ({len(vals)}/{n_runs} runs) †" if len(vals) < n_runs else ""))
+            lines.append(f"| {env} | " + " | ".join(cells) + " |")
+        averages = [
+            "n/a" if any(m is None for m in means) else f"{np.mean(means):.2f}"
+            for means in [*paper_means.values(), *our_means.values()]
+        ]
+        marks = [""] * len(ALGORITHMS) + [" †" if partial[a] else "" for a in self.algos]
+        averages = [a + m if a != "n/a" else a for a, m in zip(averages, marks, strict=True)]
+        lines.append("| **Average score** | " + " | ".join(averages) + " |")
+        return lines
+
+    def stage_scores(self, stage: int) -> tuple[dict[str, np.ndarray], dict[str, list[int]], list[str]]:
+        """Normalised ``(n_runs, n_tasks)`` matrices per algo at ``stage``, from run ids complete on all envs."""
+        scores, ids, notes = {}, {}, []
+        for algo in self.algos:
+            per_env = [self.values(algo, env, self.checkpoints[env][stage]) for env in self.envs]
+            all_ids = sorted(set().union(*per_env))
+            complete = [i for i in all_ids if all(i in v for v in per_env)]
+            dropped = sorted(set(all_ids) - set(complete))
+            if dropped:
+                notes.append(
+                    f"`{algo}` runs {dropped} lack a value on some task at stage {stage + 1}; excluded "
+                    "from that stage's aggregates."
+                )
+            if not complete:
+                notes.append(
+                    f"`{algo}`: no run id complete on every task at stage {stage + 1}; not aggregated."
+                )
+                continue
+            scores[algo] = aggregates.normalise_dmc([[v[i] for v in per_env] for i in complete])
+            ids[algo] = complete
+        return scores, ids, notes
+
+    def stage_label(self, stage: int) -> str:
+        """E.g. ``stage 2 (3M frames on medium tasks, 30M on hard)``."""
+        by_group: dict[str, int] = {}
+        for env in self.envs:
+            by_group.setdefault(task_group(env, self.custom), self.checkpoints[env][stage])
+        parts = [f"{format_frames(c)} frames on {g} tasks" for g, c in by_group.items()]
+        return f"stage {stage + 1} ({', '.join(parts)})"
+
+    def paired(self, x: str, y: str, stage: int) -> tuple[np.ndarray, np.ndarray]:
+        """Returns of ``x`` and ``y`` paired by task and run id (the seed) at ``stage``."""
+        xs, ys = [], []
+        for env in self.envs:
+            vx = self.values(x, env, self.checkpoints[env][stage])
+            vy = self.values(y, env, self.checkpoints[env][stage])
+            for run_id in sorted(set(vx) & set(vy)):
+                xs.append(vx[run_id])
+                ys.append(vy[run_id])
+        return np.array(xs), np.array(ys)
+
+
+def _interval(iv: aggregates.Interval) -> str:
+    return f"{iv.point:.3f} [{iv.low:.3f}, {iv.high:.3f}]"
+
+
+def plot_aggregates(results: dict[str, dict[str, aggregates.Interval]], path: Path, title: str) -> None:
+    """One panel per aggregate metric: point estimate and bootstrap CI per algorithm."""
+    fig, axes = plt.subplots(
+        1, len(aggregates.AGGREGATE_METRICS), figsize=(3.2 * 4, 0.6 * len(results) + 1.6)
+    )
+    algos = list(results)
+    for ax, name in zip(axes, aggregates.AGGREGATE_METRICS, strict=True):
+        for y, algo in enumerate(algos):
+            iv = results[algo][name]
+            ax.plot([iv.low, iv.high], [y, y], linewidth=6, alpha=0.5, color=f"C{y}")
+            ax.plot([iv.point], [y], "k|", markersize=14)
+        ax.set_yticks(range(len(algos)), algos if ax is axes[0] else [""] * len(algos))
+        ax.set_title(name)
+        ax.set_xlabel("normalised score")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_profiles(scores: dict[str, np.ndarray], path: Path, title: str, reps: int) -> None:
+    """Score-distribution performance profiles with bootstrap CIs."""
+    taus = np.linspace(0.0, 1.0, 101)
+    profiles, cis = aggregates.performance_profiles(scores, taus, reps=reps)
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for k, algo in enumerate(scores):
+        ax.plot(taus, profiles[algo], color=f"C{k}", label=algo)
+        ax.fill_between(taus, cis[algo][0], cis[algo][1], color=f"C{k}", alpha=0.2)
+    ax.set_xlabel(r"normalised score $\tau$")
+    ax.set_ylabel(r"fraction of runs with score $> \tau$")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_learning_curves(report: Report, path: Path) -> None:
+    """Mean evaluation return vs frames per task, shaded ± 1 std over the runs covering each frame."""
+    n = len(report.envs)
+    ncols = min(3, n)
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
+    for ax, env in zip(axes.flat, report.envs, strict=False):
+        for k, algo in enumerate(report.algos):
+            env_runs = [r for r in report.runs[(algo, env)] if r.frames.size]
+            if not env_runs:
+                continue
+            grid = np.unique(np.concatenate([r.frames for r in env_runs]))
+            curves = np.full((len(env_runs), grid.size), np.nan)
+            for i, run in enumerate(env_runs):
+                inside = (grid >= run.frames[0]) & (grid <= run.frames[-1])
+                curves[i, inside] = np.interp(grid[inside], run.frames, run.returns)
+            mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+            ax.plot(grid, mean, color=f"C{k}", label=f"{algo} ({len(env_runs)} runs)")
+            ax.fill_between(grid, mean - std, mean + std, color=f"C{k}", alpha=0.2)
+        for ckpt in report.checkpoints[env]:
+            ax.axvline(ckpt, color="grey", linestyle=":", linewidth=1)
+        ax.set_title(env)
+        ax.set_xlabel("frames")
+        ax.set_ylabel("evaluation return")
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_report(
+    log_folder: Path,
+    algos: Sequence[str],
+    envs: Sequence[str],
+    out: Path,
+    checkpoints: Sequence[int] | None = None,
+    action_repeat: int = DMC_ACTION_REPEAT,
+    reps: int = 2000,
+    seed: int = 0,
+) -> Path:
+    """Write ``report.md`` and its PNG plots into ``out``; returns the path of ``report.md``."""
+    bad = [env for env in envs if not env.startswith("dmc-")]
+    if bad:
+        raise ValueError(f"the report normalises DMC returns (return / 1000) only; got non-DMC envs {bad}")
+    if action_repeat < 1:
+        raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
+    if checkpoints is not None and (not checkpoints or min(checkpoints) <= 0):
+        raise ValueError(f"checkpoints must be positive frame counts, got {list(checkpoints)}")
+    if len(set(algos)) < len(algos) or not algos or not envs:
+        raise ValueError(
+            f"need distinct algos and at least one env, got algos={list(algos)} envs={list(envs)}"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    runs, notes = load_runs(log_folder, algos, envs, action_repeat)
+    report = Report(runs, algos, envs, checkpoints)
+    missing = notes + report.missing
+
+    lines = [
+        "# DMC evaluation report",
+        "",
+        f"Runs from `{log_folder}`; frames = agent steps x {action_repeat} (action repeat). Our cells are mean ± "
+        "std (numpy, ddof=0) over runs of each run's mean evaluation return at the last evaluation at or "
+        "before the checkpoint; paper cells are table `tab:dmc_perf` (10 seeds). † marks cells that use "
+        "fewer runs than were found (see *Missing / partial runs*); an average is `n/a` when a task has no "
+        "value in that column.",
+        "",
+        "## Per-task returns",
+    ]
+    for group, group_envs in report.groups().items():
+        for stage in range(report.n_stages):
+            ckpt = report.checkpoints[group_envs[0]][stage]
+            lines += ["", f"### {group.capitalize()} tasks, {format_frames(ckpt)} frames", ""]
+            lines += report.task_table(group_envs, stage)
+
+    lines += [
+        "",
+        "## Runs per checkpoint",
+        "",
+        "| Algorithm | Task | Runs | "
+        + " | ".join(f"reaching stage {s + 1}" for s in range(report.n_stages))
+        + " |",
+    ]
+    lines.append("|---" * (3 + report.n_stages) + "|")
+    for algo in algos:
+        for env in envs:
+            counts = [str(len(report.values(algo, env, c))) for c in report.checkpoints[env]]
+            lines.append(f"| {algo} | {env} | {len(runs[(algo, env)])} | " + " | ".join(counts) + " |")
+
+    lines += ["", "## Aggregate metrics (rliable)", ""]
+    lines.append(
+        f"Normalised score = return / 1000 over all {len(envs)} tasks; 95% stratified-bootstrap CIs "
+        f"({reps} resamples). Only run ids with a value on every task enter a stage's aggregates."
+    )
+    for stage in range(report.n_stages):
+        label = report.stage_label(stage)
+        scores, ids, stage_notes = report.stage_scores(stage)
+        missing += stage_notes
+        lines += ["", f"### {label.capitalize()}", ""]
+        if not scores:
+            lines.append("No algorithm has a run complete on every task; nothing to aggregate.")
+            continue
+        results = aggregates.aggregate_intervals(scores, reps=reps, seed=seed)
+        lines += ["| Algorithm | Runs | " + " | ".join(aggregates.AGGREGATE_METRICS) + " |"]
+        lines.append("|---" * (2 + len(aggregates.AGGREGATE_METRICS)) + "|")
+        for algo, res in results.items():
+            row = [_interval(res[m]) for m in aggregates.AGGREGATE_METRICS]
+            lines.append(f"| {algo} | {len(ids[algo])} | " + " | ".join(row) + " |")
+        agg_png, prof_png = f"aggregates_stage{stage + 1}.png", f"performance_profile_stage{stage + 1}.png"
+        plot_aggregates(results, out / agg_png, label)
+        plot_profiles(scores, out / prof_png, label, reps)
+        lines += ["", f"![aggregates]({agg_png})", "", f"![performance profile]({prof_png})"]
+        pairs = [(x, y) for x in scores for y in scores if x != y]
+        if pairs:
+            lines += ["", "| X | Y | P(X > Y) [95% CI] | Wilcoxon statistic | Wilcoxon p | Pairs |"]
+            lines.append("|---" * 6 + "|")
+        for x, y in pairs:
+            poi = aggregates.probability_of_improvement(scores[x], scores[y], reps=reps, seed=seed)
+            px, py = report.paired(x, y, stage)
+            if px.size == 0 or np.all(px == py):
+                stat, p = "n/a", "n/a (no non-zero paired difference)"
+            else:
+                w, pv = aggregates.wilcoxon_test(px[None, :], py[None, :])
+                stat, p = f"{w:.1f}", f"{pv:.4g}"
+            lines.append(f"| {x} | {y} | {_interval(poi)} | {stat} | {p} | {px.size} |")
+
+    plot_learning_curves(report, out / "learning_curves.png")
+    lines += ["", "## Learning curves", "", "![learning curves](learning_curves.png)", ""]
+    lines += ["## Missing / partial runs", ""]
+    lines += [f"- {m}" for m in missing] if missing else ["None: every run reaches every checkpoint."]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _frames(text: str) -> int:
+    try:
+        value = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"checkpoint must be a number of frames, got {text!r}") from err
+    if value <= 0 or value != int(value):
+        raise argparse.ArgumentTypeError(
+            f"checkpoint must be a positive whole number of frames, got {text!r}"
+        )
+    return int(value)
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    """Command-line entry point; returns the written ``report.md``."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--log-folder", type=Path, required=True)
+    parser.add_argument("--algos", nargs="+", required=True)
+    parser.add_argument("--envs", nargs="+", default=list(MEDIUM_TASKS + HARD_TASKS))
+    parser.add_argument("--out", type=Path, default=Path("report"))
+    parser.add_argument("--checkpoints", nargs="+", type=_frames, help="frames, e.g. 1e5 2e5 (all envs)")
+    parser.add_argument("--action-repeat", type=int, default=DMC_ACTION_REPEAT)
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    path = write_report(
+        args.log_folder,
+        args.algos,
+        args.envs,
+        args.out,
+        args.checkpoints,
+        args.action_repeat,
+        args.reps,
+        args.seed,
+    )
+    print(path)
+    return path
+
+
+if __name__ == "__main__":
+    main()

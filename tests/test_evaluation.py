@@ -1,0 +1,153 @@
+"""Reference DMC numbers, rliable aggregates against hand-computed values, and the report CLI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_alix.evaluation import aggregates
+from sb3_alix.evaluation.reference_dmc import (
+    ALGORITHMS,
+    PAPER_DMC_AVERAGES,
+    PAPER_DMC_RESULTS,
+    SUITE_TASKS,
+    paper_average,
+)
+from sb3_alix.evaluation.report import Run, main
+
+
+def test_reference_tables_are_complete() -> None:
+    assert len(SUITE_TASKS["medium"]) == 12 and len(SUITE_TASKS["hard"]) == 3
+    assert "dmc-reach-duplo" in SUITE_TASKS["medium"]
+    assert PAPER_DMC_RESULTS["A-LIX"]["dmc-cheetah-run"][3_000_000] == (864, 78)
+    assert PAPER_DMC_RESULTS["DrQ-v2"]["dmc-humanoid-run"][15_000_000] == (22, 30)
+    for algo in ALGORITHMS:
+        assert set(PAPER_DMC_RESULTS[algo]) == set(SUITE_TASKS["medium"] + SUITE_TASKS["hard"])
+
+
+@pytest.mark.parametrize(
+    ("suite", "checkpoint", "algo"),
+    [(s, c, a) for s, by_ckpt in PAPER_DMC_AVERAGES.items() for c in by_ckpt for a in ALGORITHMS],
+)
+def test_paper_averages_reproduced_from_per_task_rows(suite: str, checkpoint: int, algo: str) -> None:
+    # Per-task entries are printed rounded to integers, so the recomputed mean is within 0.5 of the print.
+    printed = PAPER_DMC_AVERAGES[suite][checkpoint][algo]
+    assert paper_average(algo, SUITE_TASKS[suite], checkpoint) == pytest.approx(printed, abs=0.5)
+
+
+def test_paper_average_alix_medium_3m() -> None:
+    assert paper_average("A-LIX", SUITE_TASKS["medium"], 3_000_000) == pytest.approx(8644 / 12)
+    assert round(paper_average("A-LIX", SUITE_TASKS["medium"], 3_000_000), 1) == pytest.approx(720.3)
+    with pytest.raises(KeyError, match="dmc-cheetah-run"):
+        paper_average("A-LIX", ["dmc-cheetah-run"], 123)
+
+
+def test_normalise_iqm_and_optimality_gap_by_hand() -> None:
+    np.testing.assert_allclose(aggregates.normalise_dmc([0, 500, 1000]), [0.0, 0.5, 1.0])
+    # Sorted scores 0..7: trimming 25% each side leaves 2, 3, 4, 5.
+    assert aggregates.iqm(np.arange(8.0).reshape(2, 4)) == pytest.approx(3.5)
+    # Gaps below 1: 0.5, 0 (1.2 is clipped), 0.2, 1.0 -> mean 0.425.
+    assert aggregates.optimality_gap(np.array([[0.5, 1.2], [0.8, 0.0]])) == pytest.approx(0.425)
+    with pytest.raises(ValueError, match=r"\(3,\)"):
+        aggregates.iqm(np.zeros(3))
+
+
+def test_probability_of_improvement_by_hand() -> None:
+    x = np.array([[1.0, 3.0], [2.0, 0.0]])
+    y = np.array([[0.0, 2.0], [2.0, 1.0]])
+    # Task 0: X {1, 2} vs Y {0, 2}: 1>0, 1<2, 2>0, 2=2 (1/2) -> 2.5 / 4. Task 1: X {3, 0} vs Y {2, 1}: 2 / 4.
+    poi = aggregates.probability_of_improvement(x, y, reps=200)
+    assert poi.point == pytest.approx((0.625 + 0.5) / 2)
+    assert 0.0 <= poi.low <= poi.point <= poi.high <= 1.0
+
+
+def test_aggregate_intervals_and_profiles() -> None:
+    scores = {"a": np.array([[0.2, 0.6], [0.9, 1.0]]), "b": np.full((3, 2), 0.4)}
+    res = aggregates.aggregate_intervals(scores, reps=200)
+    assert res["a"]["Mean"].point == pytest.approx(0.675)
+    # rliable's median is over per-task means (0.55, 0.8).
+    assert res["a"]["Median"].point == pytest.approx(0.675)
+    gap = res["b"]["Optimality Gap"]
+    assert (gap.point, gap.low, gap.high) == pytest.approx((0.6, 0.6, 0.6))
+    profiles, cis = aggregates.performance_profiles(scores, [0.0, 0.5, 1.0], reps=100)
+    np.testing.assert_allclose(profiles["a"], [1.0, 0.75, 0.0])
+    np.testing.assert_allclose(profiles["b"], [1.0, 0.0, 0.0])
+    assert cis["a"].shape == (2, 3)
+
+
+def test_wilcoxon_by_hand() -> None:
+    # Differences 1, 2, 3, -4, 5: W- = 4; 7 of the 32 sign patterns have W- <= 4 -> p = 2 * 7 / 32.
+    stat, p = aggregates.wilcoxon_test(np.array([[1.0, 2.0, 3.0, -4.0, 5.0]]), np.zeros((1, 5)))
+    assert stat == 4.0 and p == pytest.approx(14 / 32)
+    with pytest.raises(ValueError, match="equal shapes"):
+        aggregates.wilcoxon_test(np.zeros((2, 2)), np.zeros((1, 2)))
+
+
+def test_run_value_at_checkpoint() -> None:
+    run = Run("a", "dmc-x", 1, Path("."), np.array([0, 1000, 2000]), np.array([1.0, 2.0, 3.0]))
+    assert run.value_at(1500) == 2.0 and run.value_at(2000) == 3.0 and run.value_at(2001) is None
+
+
+def _write_run(folder: Path, steps: np.ndarray, level: float, rng: np.random.Generator) -> None:
+    folder.mkdir(parents=True)
+    returns = level * steps[:, None] / steps[-1] + rng.normal(0.0, 10.0, (steps.size, 3))
+    np.savez(
+        folder / "evaluations.npz", timesteps=steps, results=returns, ep_lengths=np.full_like(returns, 500)
+    )
+
+
+def test_report_over_synthetic_logs(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    logs = tmp_path / "logs"
+    steps = np.arange(0, 50_001, 10_000)  # 100k frames at action repeat 2
+    envs = ["dmc-cheetah-run", "dmc-walker-run"]
+    for algo, level in [("td3_alix", 800.0), ("drqv2", 600.0)]:
+        for env in envs:
+            for seed in (1, 2):
+                partial = algo == "drqv2" and env == "dmc-walker-run" and seed == 2
+                _write_run(logs / algo / f"{env}_{seed}", steps[:4] if partial else steps, level, rng)
+    out = tmp_path / "report"
+    path = main(
+        ["--log-folder", str(logs), "--algos", "td3_alix", "drqv2", "--envs", *envs, "--out", str(out)]
+        + ["--checkpoints", "5e4", "1e5", "--reps", "100"]
+    )
+    text = path.read_text()
+    assert "td3_alix (ours)" in text and "drqv2 (ours)" in text and "A-LIX (paper)" in text
+    assert "| dmc-cheetah-run | 9 ± 78 | 507 ± 114 |" not in text  # paper values only at paper checkpoints
+    missing = text.split("## Missing / partial runs")[1]
+    assert "`drqv2` / `dmc-walker-run` run 2: last evaluation at 60k frames, before the 100k-frame" in missing
+    table_marks = [line for line in text.splitlines() if line.startswith("| ") and "†" in line]
+    assert len(table_marks) == 2 and table_marks[1].endswith(" † |")  # the cell and drqv2 average at 100k
+    assert "(1/2 runs) †" in table_marks[0]
+    for png in ["aggregates_stage1.png", "aggregates_stage2.png", "performance_profile_stage2.png"]:
+        assert (out / png).stat().st_size > 0 and f"({png})" in text
+    assert (out / "learning_curves.png").stat().st_size > 0
+
+
+def test_report_paper_checkpoints_and_bad_envs(tmp_path: Path) -> None:
+    logs = tmp_path / "logs"
+    _write_run(
+        logs / "td3_alix" / "dmc-cheetah-run_1",
+        np.array([0, 375_000, 750_000]),  # agent steps: last evaluation at 1.5M frames
+        700.0,
+        np.random.default_rng(1),
+    )
+    text = main(["--log-folder", str(logs), "--algos", "td3_alix", "--envs", "dmc-cheetah-run",
+                 "--out", str(tmp_path / "r"), "--reps", "50"]).read_text()  # fmt: skip
+    assert "### Medium tasks, 1.5M frames" in text and "| dmc-cheetah-run | 9 ± 8 | 507 ± 114 |" in text
+    assert "3M-frame checkpoint" in text.split("## Missing / partial runs")[1]
+    with pytest.raises(ValueError, match="Pong"):
+        main(
+            [
+                "--log-folder",
+                str(logs),
+                "--algos",
+                "a",
+                "--envs",
+                "PongNoFrameskip-v4",
+                "--out",
+                str(tmp_path),
+            ]
+        )
