@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import time
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 import torch.nn.functional as F
+from timing import print_ratio_table
 
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.layers import LIX, sample_shifts
@@ -79,14 +79,8 @@ def main() -> None:
     for _ in range(args.repeats):
         for name, enc in encoders.items():
             times[name].append(step(enc, obs))
-    base = statistics.median(times["plain (no regulariser)"])
-    print(
-        f"DrQ-v2 encoder forward+backward, batch {args.batch}, torch {th.__version__}, {th.get_num_threads()} threads"
-    )
-    print(f"{'variant':<30}{'ms (median)':>12}{'x plain':>9}")
-    for name, ts in times.items():
-        med = statistics.median(ts)
-        print(f"{name:<30}{med * 1000:>12.1f}{med / base:>9.2f}")
+    title = f"DrQ-v2 encoder forward+backward, batch {args.batch}, torch {th.__version__}, {th.get_num_threads()} threads"
+    print_ratio_table(title, times, baseline="plain (no regulariser)", label="variant")
 
 
 if __name__ == "__main__":

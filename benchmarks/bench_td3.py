@@ -11,7 +11,6 @@ so machine noise hits all alike. Target (issue 3): A-LIX at most 1.3x the no-reg
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import gymnasium as gym
@@ -19,6 +18,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.logger import configure
+from timing import print_ratio_table
 
 import sb3_alix.envs  # noqa: F401
 from sb3_alix.td3_alix import TD3ALIX, TD3NoAug
@@ -65,12 +65,8 @@ def main() -> None:
             # per 2 of ours so both include the same number of actor updates
             model.train(gradient_steps=2, batch_size=args.batch)
             times[name].append((time.perf_counter() - start) / 2)
-    base = statistics.median(times["td3_noaug (no regulariser)"])
-    print(f"ms per update, batch {args.batch}, torch {th.__version__}, {th.get_num_threads()} threads")
-    print(f"{'agent':<30}{'ms (median)':>12}{'x no-reg':>10}")
-    for name, ts in times.items():
-        med = statistics.median(ts)
-        print(f"{name:<30}{med * 1000:>12.1f}{med / base:>10.2f}")
+    title = f"ms per update, batch {args.batch}, torch {th.__version__}, {th.get_num_threads()} threads"
+    print_ratio_table(title, times, baseline="td3_noaug (no regulariser)", label="agent")
 
 
 if __name__ == "__main__":
