@@ -42,7 +42,7 @@ closed by marking its last stored transition truncated, so its targets bootstrap
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import psutil
@@ -331,3 +331,87 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         flat = self.frames.reshape(-1, *self.frame_shape)
         stacks = np.take(flat, rows * self.n_envs + envs, axis=0)
         return stacks.reshape(len(rows), *self.obs_shape)
+
+
+class PrioritizedReplayBufferSamples(NamedTuple):
+    """:class:`ReplayBufferSamples` plus importance weights and the sampled ``(slot, env)`` pairs."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor
+    weights: th.Tensor
+    indices: np.ndarray
+    env_indices: np.ndarray
+
+
+class PrioritizedFrameStackNStepReplayBuffer(FrameStackNStepReplayBuffer):
+    """Proportional prioritised replay (Schaul et al. 2016, eqs. 1 and 2) on the frame-stack buffer.
+
+    ``P(i) = p_i^alpha / sum_k p_k^alpha``; new transitions get the largest priority seen so far;
+    importance weights ``w_i = (N P(i))^-beta``, divided by the batch maximum. The rare draws that are
+    not sampleable (their oldest frames were just overwritten) are redrawn. Sampling is a binary search
+    in the cumulative sum of the priorities (one ``O(N)`` pass per batch).
+
+    :param alpha: priority exponent (0.5, DER).
+    :param beta: importance-sampling exponent; the algorithm anneals it (0.4 -> 1 in DER).
+    :param priority_eps: added to ``|priority|`` so that no stored transition has probability 0.
+    """
+
+    def __init__(
+        self,
+        *args: Any,
+        alpha: float = 0.5,
+        beta: float = 0.4,
+        priority_eps: float = 1e-6,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        if alpha < 0 or not 0 <= beta <= 1 or priority_eps <= 0:
+            raise ValueError(
+                f"need alpha >= 0, beta in [0, 1] and priority_eps > 0, got {alpha}, {beta}, {priority_eps}"
+            )
+        self.alpha, self.beta, self.priority_eps = alpha, beta, priority_eps
+        self.priorities = np.zeros((self.buffer_size, self.n_envs), dtype=np.float64)  # p_i^alpha
+        self.max_priority = 1.0
+
+    @property
+    def nbytes(self) -> int:
+        return super().nbytes + self.priorities.nbytes
+
+    def add(self, *args: Any, **kwargs: Any) -> None:
+        pos = self.pos
+        super().add(*args, **kwargs)
+        self.priorities[pos] = self.max_priority**self.alpha
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
+        """``batch_size`` transitions drawn with probability ``P(i)`` (numpy's global RNG)."""
+        flat = self.priorities[: self.size()].ravel()
+        cumulative = np.cumsum(flat)
+        total = cumulative[-1]
+        flat_inds = np.searchsorted(cumulative, np.random.uniform(0, total, size=batch_size), side="right")
+        batch_inds, env_indices = np.divmod(np.minimum(flat_inds, flat.size - 1), self.n_envs)
+        redraw = ~self.sampleable(batch_inds, env_indices)
+        while redraw.any():
+            draws = np.searchsorted(cumulative, np.random.uniform(0, total, size=int(redraw.sum())), "right")
+            batch_inds[redraw], env_indices[redraw] = np.divmod(np.minimum(draws, flat.size - 1), self.n_envs)
+            redraw = ~self.sampleable(batch_inds, env_indices)
+        probs = self.priorities[batch_inds, env_indices] / total
+        weights = (flat.size * probs) ** -self.beta
+        samples = self._get_samples(batch_inds, env=env, env_indices=env_indices)
+        return PrioritizedReplayBufferSamples(
+            *samples,
+            weights=self.to_torch((weights / weights.max()).astype(np.float32)[:, None]),
+            indices=batch_inds,
+            env_indices=env_indices,
+        )
+
+    def update_priorities(
+        self, batch_inds: np.ndarray, env_indices: np.ndarray, priorities: np.ndarray
+    ) -> None:
+        """Set the priorities ``p_i = |priority_i| + priority_eps`` of sampled ``(slot, env)`` pairs."""
+        p = np.abs(np.asarray(priorities, dtype=np.float64).reshape(-1)) + self.priority_eps
+        self.priorities[batch_inds, env_indices] = p**self.alpha
+        self.max_priority = max(self.max_priority, float(p.max()))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import re
 
 import gymnasium as gym
 from gymnasium.envs.registration import EnvSpec
@@ -114,7 +115,47 @@ _FIXTURE_KWARGS: dict[str, dict[str, bool]] = {
 FIXTURE_TASKS: list[str] = list(_FIXTURE_KWARGS)
 """The cheap numpy pixel tasks of :mod:`sb3_alix.envs.fixtures`."""
 
-SB3_ALIX_ENV_IDS: list[str] = DMC_TASKS + FIXTURE_TASKS
+# Paper appendix table "Full results for the Atari 100k benchmark": the 26 games, as ALE ROM names.
+ATARI100K_GAMES: tuple[str, ...] = (
+    "Alien",
+    "Amidar",
+    "Assault",
+    "Asterix",
+    "BankHeist",
+    "BattleZone",
+    "Boxing",
+    "Breakout",
+    "ChopperCommand",
+    "CrazyClimber",
+    "DemonAttack",
+    "Freeway",
+    "Frostbite",
+    "Gopher",
+    "Hero",
+    "Jamesbond",
+    "Kangaroo",
+    "Krull",
+    "KungFuMaster",
+    "MsPacman",
+    "Pong",
+    "PrivateEye",
+    "Qbert",
+    "RoadRunner",
+    "Seaquest",
+    "UpNDown",
+)
+
+
+def atari100k_env_id(game: str) -> str:
+    """``atari100k-<game>`` lower-case and hyphenated, e.g. ``MsPacman`` -> ``atari100k-ms-pacman``."""
+    return "atari100k-" + re.sub(r"(?<!^)(?=[A-Z])", "-", game).lower()
+
+
+_ATARI_KWARGS: dict[str, dict[str, str]] = {atari100k_env_id(g): {"game": g} for g in ATARI100K_GAMES}
+ATARI100K_TASKS: list[str] = list(_ATARI_KWARGS)
+"""The Atari 100k ids of :func:`sb3_alix.envs.atari.make_atari100k`."""
+
+SB3_ALIX_ENV_IDS: list[str] = DMC_TASKS + FIXTURE_TASKS + ATARI100K_TASKS
 
 
 def register_envs() -> None:
@@ -123,6 +164,7 @@ def register_envs() -> None:
     entries += [
         (env_id, "sb3_alix.envs.fixtures:PixelReachEnv", kw) for env_id, kw in _FIXTURE_KWARGS.items()
     ]
+    entries += [(env_id, "sb3_alix.envs.atari:make_atari100k", kw) for env_id, kw in _ATARI_KWARGS.items()]
     for env_id, entry_point, kwargs in entries:
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=entry_point, kwargs=kwargs)

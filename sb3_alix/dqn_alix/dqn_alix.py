@@ -1,0 +1,296 @@
+"""``DQNALIX``: the paper's Atari 100k agent, Data-Efficient Rainbow with an A-LIX encoder (table 7).
+
+DER (van Hasselt et al. 2019) is Rainbow: double Q, dueling, noisy nets, distributional C51,
+prioritised replay and n-step returns. The paper does not say which of these its A-LIX agent kept,
+so each is a switch (all on by default). :class:`DER` is the same agent without A-LIX.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import LinearSchedule
+
+from sb3_alix.buffers import FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer
+from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
+from sb3_alix.layers import regularization
+
+
+def _merge_policy_kwarg(policy_kwargs: dict[str, Any], key: str, value: Any) -> None:
+    if key in policy_kwargs and policy_kwargs[key] != value:
+        raise ValueError(f"{key}={value!r} conflicts with policy_kwargs[{key!r}]={policy_kwargs[key]!r}")
+    policy_kwargs[key] = value
+
+
+class DQNALIX(OffPolicyAlgorithm):
+    """DER with an A-LIX encoder (Cetin et al. 2022, appendix D table 7), in agent steps (1 = 4 frames).
+
+    :param learning_rate: Adam lr (1e-4).
+    :param adam_eps: Adam epsilon. Default 1.5e-4, DER's value; table 7 prints 0.000015 (1.5e-5).
+    :param buffer_size: replay capacity (100k).
+    :param learning_starts: random actions and no updates before this many steps (1600).
+    :param batch_size: 32.
+    :param gamma: discount (0.99).
+    :param train_freq: agent steps between update rounds (1).
+    :param gradient_steps: updates per round (2: table 7's UTD ratio).
+    :param target_update_interval: updates between copies of the online net into the target (1).
+    :param n_steps: n-step returns (3).
+    :param obs_frame_stack: frames per observation, stored once each by the replay buffer (4).
+    :param max_grad_norm: gradient clipping (10).
+    :param double_q: pick the next action with the online net, evaluate it with the target.
+    :param dueling: dueling head. :param noisy: noisy head (sigma0 0.1), and no epsilon-greedy.
+    :param distributional: C51 (51 atoms on [-10, 10]) with cross-entropy loss; else Huber on Q.
+    :param prioritized_replay: proportional prioritised replay, ``per_alpha`` 0.5, importance
+        exponent annealed linearly from ``per_beta0`` (0.4) to 1 over ``learn``'s budget.
+    :param exploration_fraction, exploration_initial_eps, exploration_final_eps: epsilon-greedy schedule
+        (over the fraction of ``learn``'s budget), used only when ``noisy=False``.
+    :param regularizer: the encoder's regulariser (class default: ``"alix"``, preset ``"atari"``).
+    :param lix_in_target: encode next observations (TD target) with the regulariser active, as the
+        released DMC code does (``True``) or without it (``False``).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
+    policy: DQNALIXPolicy
+    default_regularizer: ClassVar[str] = "alix"
+
+    def __init__(
+        self,
+        policy: str | type[DQNALIXPolicy] = "CnnPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-4,
+        adam_eps: float = 1.5e-4,
+        buffer_size: int = 100_000,
+        learning_starts: int = 1600,
+        batch_size: int = 32,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 2,
+        target_update_interval: int = 1,
+        n_steps: int = 3,
+        obs_frame_stack: int = 4,
+        max_grad_norm: float = 10.0,
+        double_q: bool = True,
+        dueling: bool = True,
+        noisy: bool = True,
+        distributional: bool = True,
+        prioritized_replay: bool = True,
+        per_alpha: float = 0.5,
+        per_beta0: float = 0.4,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.01,
+        regularizer: str | None = None,
+        lix_in_target: bool = True,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if not (isinstance(target_update_interval, int) and target_update_interval >= 1):
+            raise ValueError(f"target_update_interval must be a positive int, got {target_update_interval!r}")
+        if not 0.0 <= per_beta0 <= 1.0:
+            raise ValueError(f"per_beta0 must be in [0, 1], got {per_beta0}")
+        policy_kwargs = dict(policy_kwargs or {})
+        encoder_kwargs = dict(policy_kwargs.get("encoder_kwargs", {}))
+        if regularizer is not None and encoder_kwargs.get("regularizer", regularizer) != regularizer:
+            raise ValueError(
+                f"regularizer={regularizer!r} conflicts with policy_kwargs.encoder_kwargs.regularizer="
+                f"{encoder_kwargs['regularizer']!r}"
+            )
+        encoder_kwargs.setdefault("regularizer", regularizer or self.default_regularizer)
+        policy_kwargs["encoder_kwargs"] = encoder_kwargs
+        for key, value in (("dueling", dueling), ("noisy", noisy), ("distributional", distributional)):
+            _merge_policy_kwarg(policy_kwargs, key, value)
+        policy_kwargs["optimizer_kwargs"] = {"eps": adam_eps, **policy_kwargs.get("optimizer_kwargs", {})}
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            1.0,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            support_multi_env=True,
+            supported_action_spaces=(spaces.Discrete,),
+        )
+        self.adam_eps = adam_eps
+        self.target_update_interval = target_update_interval
+        self.obs_frame_stack = obs_frame_stack
+        self.max_grad_norm = max_grad_norm
+        self.double_q, self.dueling, self.noisy, self.distributional = (
+            double_q,
+            dueling,
+            noisy,
+            distributional,
+        )
+        self.prioritized_replay, self.per_alpha, self.per_beta0 = prioritized_replay, per_alpha, per_beta0
+        self.exploration_fraction = exploration_fraction
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.exploration_rate = 0.0
+        self.lix_in_target = lix_in_target
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        if self.replay_buffer_class is None:
+            if self.prioritized_replay:
+                self.replay_buffer_class = PrioritizedFrameStackNStepReplayBuffer
+                self.replay_buffer_kwargs = {"alpha": self.per_alpha, "beta": self.per_beta0}
+            else:
+                self.replay_buffer_class = FrameStackNStepReplayBuffer
+            self.replay_buffer_kwargs = {
+                "n_steps": self.n_steps,
+                "gamma": self.gamma,
+                "frame_stack": self.obs_frame_stack,
+                **self.replay_buffer_kwargs,
+            }
+        with warnings.catch_warnings():
+            if issubclass(self.replay_buffer_class, FrameStackNStepReplayBuffer):
+                # SB3 warns that it won't set up n-step returns for a custom buffer: ours does
+                warnings.filterwarnings("ignore", message=".*n_steps.*is ignored")
+            super()._setup_model()
+        self.exploration_schedule = LinearSchedule(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
+        )
+        self._create_aliases()
+
+    def _create_aliases(self) -> None:
+        self.q_net = self.policy.q_net
+        self.q_net_target = self.policy.q_net_target
+        self.encoder = self.q_net.encoder
+
+    def _on_step(self) -> None:
+        progress = 1.0 - self._current_progress_remaining
+        if isinstance(self.replay_buffer, PrioritizedFrameStackNStepReplayBuffer):
+            self.replay_buffer.beta = self.per_beta0 + (1.0 - self.per_beta0) * progress
+            self.logger.record("rollout/per_beta", self.replay_buffer.beta)
+        if not self.noisy:
+            self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+            self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def td_losses(self, data: Any) -> th.Tensor:
+        """Per-sample TD losses ``(B,)``: C51 cross-entropy to the projected target, or Huber on Q."""
+        policy = self.policy
+        discounts = data.discounts if data.discounts is not None else self.gamma
+        obs, next_obs = policy.preprocess(data.observations), policy.preprocess(data.next_observations)
+        actions = data.actions.long().view(-1)
+        rows = th.arange(actions.shape[0], device=actions.device)
+        with th.no_grad(), regularization(policy, None if self.lix_in_target else False):
+            next_target = self.q_net_target(next_obs)
+            selector = self.q_net(next_obs) if self.double_q else next_target
+            next_actions = policy.q_values(selector).argmax(dim=1)
+            if self.distributional:
+                next_probs = next_target[rows, next_actions].softmax(-1)
+                target = categorical_projection(
+                    next_probs, data.rewards, discounts, data.dones, policy.support
+                )
+            else:
+                next_q = next_target[rows, next_actions].unsqueeze(1)
+                target = data.rewards + (1 - data.dones) * discounts * next_q
+        current = self.q_net(obs)[rows, actions]
+        if self.distributional:
+            return -(target * current.log_softmax(-1)).sum(-1)
+        return F.smooth_l1_loss(current.unsqueeze(1), target, reduction="none").view(-1)
+
+    def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        losses = []
+        for _ in range(gradient_steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            self.policy.reset_noise()
+            per_sample = self.td_losses(data)
+            weights = getattr(data, "weights", None)
+            loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
+            self.policy.optimizer.zero_grad()
+            loss.backward()  # the encoder's NDProbe measures ND and steps S here
+            th.nn.utils.clip_grad_norm_(self.q_net.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+            if weights is not None:
+                self.replay_buffer.update_priorities(
+                    data.indices, data.env_indices, per_sample.detach().cpu().numpy()
+                )
+            self._n_updates += 1
+            if self._n_updates % self.target_update_interval == 0:
+                self.q_net_target.load_state_dict(self.q_net.state_dict())
+            losses.append(loss.item())
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", np.mean(losses))
+        nd = self.encoder.nd_probe.pop_mean_nd()
+        if nd is not None:
+            self.logger.record_mean("alix/nd", nd)
+        if self.encoder.adaptive_shift is not None:
+            self.logger.record("alix/S", self.encoder.adaptive_shift.S.item())
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Greedy (``deterministic``), noisy-net or epsilon-greedy (``noisy=False``) actions."""
+        if not deterministic and not self.noisy and np.random.rand() < self.exploration_rate:
+            if self.policy.is_vectorized_observation(observation):
+                n_batch = observation.shape[0]  # type: ignore[union-attr]
+                action = np.array([self.action_space.sample() for _ in range(n_batch)])
+            else:
+                action = np.array(self.action_space.sample())
+            return action, state
+        return self.policy.predict(observation, state, episode_start, deterministic)
+
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ):
+        tb_log_name = tb_log_name or type(self).__name__
+        return super().learn(
+            total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "q_net", "q_net_target", "encoder", "exploration_schedule"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer"], []
+
+
+class DER(DQNALIX):
+    """Data-Efficient Rainbow (van Hasselt et al. 2019) in the same agent: no encoder regulariser."""
+
+    default_regularizer = "none"

@@ -1,0 +1,272 @@
+"""Q-networks of the Atari 100k agent: A-LIX encoder, then Rainbow heads as switches (paper table 7).
+
+* :class:`NoisyLinear` -- factorised Gaussian noisy layer (Fortunato et al. 2018, eqs. 10-11).
+* :func:`categorical_projection` -- C51's projection of the n-step target distribution onto the
+  fixed support (Bellemare et al. 2017, eq. 7).
+* :class:`DuelingHead` / :class:`QHead` -- ``features -> hidden 256 -> Q`` (or atom logits), with the
+  dueling combination ``V + A - mean_a A`` (Wang et al. 2016, eq. 9).
+* :class:`DQNALIXPolicy` -- online and target Q-networks, each ``ALIXCnn(arch="atari")`` + head.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_alix.extractors import ALIXCnn
+
+
+class NoisyLinear(nn.Module):
+    """``y = (mu_w + sigma_w * eps_w) x + mu_b + sigma_b * eps_b`` with factorised noise.
+
+    ``eps_w = f(eps_out) f(eps_in)^T``, ``f(x) = sign(x) sqrt|x|``; init ``mu ~ U(-1/sqrt(p), 1/sqrt(p))``,
+    ``sigma = sigma0 / sqrt(p)`` for ``p`` inputs. Noisy in training mode (the noise drawn by the last
+    :meth:`reset_noise`), the mean weights ``mu`` in eval mode.
+    """
+
+    def __init__(self, in_features: int, out_features: int, sigma0: float = 0.1) -> None:
+        super().__init__()
+        if sigma0 < 0:
+            raise ValueError(f"sigma0 must be >= 0, got {sigma0}")
+        self.in_features, self.out_features, self.sigma0 = in_features, out_features, sigma0
+        bound = 1 / math.sqrt(in_features)
+        self.weight_mu = nn.Parameter(th.empty(out_features, in_features).uniform_(-bound, bound))
+        self.weight_sigma = nn.Parameter(th.full((out_features, in_features), sigma0 * bound))
+        self.bias_mu = nn.Parameter(th.empty(out_features).uniform_(-bound, bound))
+        self.bias_sigma = nn.Parameter(th.full((out_features,), sigma0 * bound))
+        self.register_buffer("eps_in", th.zeros(in_features), persistent=False)
+        self.register_buffer("eps_out", th.zeros(out_features), persistent=False)
+        self.reset_noise()
+
+    @th.no_grad()
+    def reset_noise(self) -> None:
+        """Draw fresh factorised noise (used by the next training-mode forward passes)."""
+        for eps in (self.eps_in, self.eps_out):
+            eps.normal_()
+            eps.copy_(eps.sign() * eps.abs().sqrt())
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if not self.training:
+            return nn.functional.linear(x, self.weight_mu, self.bias_mu)
+        weight = self.weight_mu + self.weight_sigma * th.outer(self.eps_out, self.eps_in)
+        bias = self.bias_mu + self.bias_sigma * self.eps_out
+        return nn.functional.linear(x, weight, bias)
+
+    def extra_repr(self) -> str:
+        return f"in_features={self.in_features}, out_features={self.out_features}, sigma0={self.sigma0}"
+
+
+def _mlp(in_dim: int, hidden_dim: int, out_dim: int, noisy: bool, sigma0: float) -> nn.Sequential:
+    def linear(i: int, o: int) -> nn.Module:
+        return NoisyLinear(i, o, sigma0) if noisy else nn.Linear(i, o)
+
+    return nn.Sequential(linear(in_dim, hidden_dim), nn.ReLU(), linear(hidden_dim, out_dim))
+
+
+class QHead(nn.Module):
+    """``features -> hidden -> n_actions * n_atoms``; output ``(B, A)`` or ``(B, A, n_atoms)``."""
+
+    def __init__(
+        self, in_dim: int, n_actions: int, hidden_dim: int, n_atoms: int, noisy: bool, sigma0: float
+    ) -> None:
+        super().__init__()
+        self.n_actions, self.n_atoms = n_actions, n_atoms
+        self.net = _mlp(in_dim, hidden_dim, n_actions * n_atoms, noisy, sigma0)
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        out = self.net(features).view(-1, self.n_actions, self.n_atoms)
+        return out.squeeze(-1) if self.n_atoms == 1 else out
+
+
+def dueling_combine(value: th.Tensor, advantages: th.Tensor) -> th.Tensor:
+    """Wang et al. 2016 eq. 9: ``Q = V + A - mean_a A``; ``value`` ``(B, 1, ...)``, ``advantages`` ``(B, A, ...)``."""
+    return value + advantages - advantages.mean(dim=1, keepdim=True)
+
+
+class DuelingHead(QHead):
+    """Value and advantage streams (each ``features -> hidden -> ...``) combined by :func:`dueling_combine`
+    (per atom for the distributional head, as in Rainbow)."""
+
+    def __init__(
+        self, in_dim: int, n_actions: int, hidden_dim: int, n_atoms: int, noisy: bool, sigma0: float
+    ) -> None:
+        super().__init__(in_dim, n_actions, hidden_dim, n_atoms, noisy, sigma0)
+        self.value = _mlp(in_dim, hidden_dim, n_atoms, noisy, sigma0)
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        advantages = self.net(features).view(-1, self.n_actions, self.n_atoms)
+        value = self.value(features).view(-1, 1, self.n_atoms)
+        out = dueling_combine(value, advantages)
+        return out.squeeze(-1) if self.n_atoms == 1 else out
+
+
+class QNetwork(nn.Module):
+    """Encoder and head; ``forward`` takes SB3-preprocessed observations (floats in [0, 1])."""
+
+    def __init__(self, encoder: ALIXCnn, head: QHead) -> None:
+        super().__init__()
+        self.encoder, self.head = encoder, head
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.head(self.encoder(observations))
+
+    def reset_noise(self) -> None:
+        for module in self.head.modules():
+            if isinstance(module, NoisyLinear):
+                module.reset_noise()
+
+
+def categorical_projection(
+    next_probs: th.Tensor, rewards: th.Tensor, discounts: th.Tensor, dones: th.Tensor, support: th.Tensor
+) -> th.Tensor:
+    """C51's projected target distribution (Bellemare et al. 2017, eq. 7).
+
+    Each atom ``z_j`` of the next-state distribution moves to ``Tz_j = clip(r + (1 - d) gamma^n z_j,
+    v_min, v_max)`` and splits its probability between the two nearest support atoms in proportion to
+    proximity: ``m_i = sum_j p_j max(0, 1 - |Tz_j - z_i| / dz)``.
+
+    :param next_probs: ``(B, N)``; :param rewards: ``(B, 1)`` n-step returns; :param discounts: ``(B, 1)``
+        ``gamma^m`` (or a float); :param dones: ``(B, 1)``; :param support: ``(N,)`` evenly spaced atoms.
+    :return: ``(B, N)`` target probabilities.
+    """
+    v_min, v_max = support[0], support[-1]
+    delta = (v_max - v_min) / (support.numel() - 1)
+    target_atoms = (rewards + (1 - dones) * discounts * support.unsqueeze(0)).clamp(v_min, v_max)
+    weights = (1 - (target_atoms.unsqueeze(1) - support.view(1, -1, 1)).abs() / delta).clamp(min=0)
+    return (weights * next_probs.unsqueeze(1)).sum(-1)
+
+
+class DQNALIXPolicy(BasePolicy):
+    """Online ``q_net`` and target ``q_net_target``: ``ALIXCnn(arch="atari")`` then a Q head.
+
+    :param features_dim: encoder projection width (50, table 7).
+    :param hidden_dim: head hidden width (256, table 7).
+    :param dueling: value/advantage streams.
+    :param noisy: noisy linear layers in the head (sigma0 below); acting with ``deterministic=False``
+        draws fresh noise per call, ``deterministic=True`` uses the mean weights.
+    :param sigma0: noisy-net initial noise scale (0.1, table 7).
+    :param distributional: C51 head with ``n_atoms`` atoms on ``[v_min, v_max]``.
+    :param encoder_kwargs: passed to :class:`~sb3_alix.extractors.ALIXCnn` (``regularizer``, ``preset``, ...).
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Box,
+        action_space: gym.spaces.Discrete,
+        lr_schedule: Schedule,
+        features_dim: int = 50,
+        hidden_dim: int = 256,
+        dueling: bool = True,
+        noisy: bool = True,
+        sigma0: float = 0.1,
+        distributional: bool = True,
+        n_atoms: int = 51,
+        v_min: float = -10.0,
+        v_max: float = 10.0,
+        encoder_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        encoder_kwargs = dict(encoder_kwargs or {})
+        if "features_dim" in encoder_kwargs or "projection" in encoder_kwargs:
+            raise ValueError("encoder_kwargs may not set features_dim/projection (use features_dim)")
+        if distributional and (n_atoms < 2 or not v_min < v_max):
+            raise ValueError(f"need n_atoms >= 2 and v_min < v_max, got {n_atoms}, {v_min}, {v_max}")
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class=ALIXCnn,
+            features_extractor_kwargs={"arch": "atari", **encoder_kwargs, "features_dim": features_dim},
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+        )
+        self.features_dim, self.hidden_dim, self.encoder_kwargs = features_dim, hidden_dim, encoder_kwargs
+        self.dueling, self.noisy, self.sigma0 = dueling, noisy, sigma0
+        self.distributional, self.n_atoms, self.v_min, self.v_max = distributional, n_atoms, v_min, v_max
+        self.register_buffer(
+            "support", th.linspace(v_min, v_max, n_atoms) if distributional else th.zeros(1), persistent=False
+        )
+        self.q_net = self.make_q_net()
+        self.q_net_target = self.make_q_net()
+        self.q_net_target.load_state_dict(self.q_net.state_dict())
+        self.q_net_target.requires_grad_(False)
+        self.optimizer = self.optimizer_class(
+            self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def make_q_net(self) -> QNetwork:
+        encoder = self.make_features_extractor()
+        head_class = DuelingHead if self.dueling else QHead
+        n_atoms = self.n_atoms if self.distributional else 1
+        head = head_class(
+            encoder.features_dim, int(self.action_space.n), self.hidden_dim, n_atoms, self.noisy, self.sigma0
+        )
+        return QNetwork(encoder, head).to(self.device)
+
+    def preprocess(self, obs: PyTorchObs) -> th.Tensor:
+        return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+
+    def q_values(self, output: th.Tensor) -> th.Tensor:
+        """Expected Q ``(B, A)`` from a network output (atom logits are averaged over the support)."""
+        if not self.distributional:
+            return output
+        return (output.softmax(-1) * self.support).sum(-1)
+
+    def reset_noise(self) -> None:
+        """Fresh noise for both networks (a no-op without noisy layers)."""
+        self.q_net.reset_noise()
+        self.q_net_target.reset_noise()
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        obs = self.preprocess(observation)
+        if self.noisy and not deterministic:
+            # noisy-net exploration: fresh noise per action selection, the encoder keeps its mode
+            head_mode = self.q_net.head.training
+            self.q_net.reset_noise()
+            self.q_net.head.train(True)
+            try:
+                output = self.q_net(obs)
+            finally:
+                self.q_net.head.train(head_mode)
+        else:
+            output = self.q_net(obs)
+        return self.q_values(output).argmax(dim=1)
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.q_net.train(mode)
+        self.q_net_target.train(mode)
+        self.training = mode
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            features_dim=self.features_dim,
+            hidden_dim=self.hidden_dim,
+            dueling=self.dueling,
+            noisy=self.noisy,
+            sigma0=self.sigma0,
+            distributional=self.distributional,
+            n_atoms=self.n_atoms,
+            v_min=self.v_min,
+            v_max=self.v_max,
+            encoder_kwargs=self.encoder_kwargs,
+            normalize_images=self.normalize_images,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+        )
+        return data
+
+
+CnnPolicy = DQNALIXPolicy

@@ -1,0 +1,78 @@
+"""``atari100k-<game>``: the Atari 100k protocol (paper table 7; ALGORITHM.md section 6) on ale-py.
+
+Built from gymnasium's and SB3's own wrappers, outermost last:
+
+1. ``ale_py.AtariEnv`` with ``frameskip=1``, the minimal action set, ``repeat_action_probability``
+   (sticky actions; 0 by default, as in the Atari 100k benchmark) and a cap of 108,000 frames per
+   episode, which ALE reports as ``truncated=True`` (27,000 agent steps);
+2. ``gymnasium.wrappers.AtariPreprocessing``: up to 30 no-op starts, action repeat 4 with a max-pool
+   of the last two frames, 84x84 grayscale, uint8;
+3. ``stable_baselines3.common.atari_wrappers.EpisodicLifeEnv`` when ``terminal_on_life_loss``: a lost
+   life is a terminal for the learner, and ``reset`` then continues the game with a no-op step;
+4. ``stable_baselines3.common.atari_wrappers.ClipRewardEnv`` when ``clip_rewards``: rewards ``sign(r)``;
+5. ``gymnasium.wrappers.FrameStackObservation(4, padding_type="reset")``: a channel-first uint8
+   ``(4, 84, 84)`` stack, newest frame last, the reset frame repeated after ``reset`` (the rule
+   :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer` relies on).
+
+Training uses the registered defaults (clipped rewards, life loss not terminal); evaluation uses
+:data:`EVAL_KWARGS` (full games, unclipped scores): ``gym.make("atari100k-pong", **EVAL_KWARGS)``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
+from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeEnv
+
+from sb3_alix.envs.registration import ATARI100K_GAMES
+
+MAX_EPISODE_FRAMES = 108_000
+"""Paper table 7: max episode frames (27,000 agent steps at action repeat 4)."""
+
+EVAL_KWARGS: dict[str, bool] = {"clip_rewards": False, "terminal_on_life_loss": False}
+"""Evaluation env: whole games (every life) and raw scores, as the paper reports them."""
+
+
+def make_atari100k(
+    game: str,
+    frame_skip: int = 4,
+    screen_size: int = 84,
+    frame_stack: int = 4,
+    noop_max: int = 30,
+    repeat_action_probability: float = 0.0,
+    clip_rewards: bool = True,
+    terminal_on_life_loss: bool = False,
+    max_episode_frames: int = MAX_EPISODE_FRAMES,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """One Atari 100k env (module docstring; defaults are paper table 7's).
+
+    :param game: ALE ROM name in CamelCase, one of :data:`~sb3_alix.envs.registration.ATARI100K_GAMES`.
+    :param repeat_action_probability: sticky actions (0 = off; 0.25 = Machado et al.'s protocol).
+    :param clip_rewards: train-time reward clipping to ``[-1, 1]`` (``sign``).
+    :param terminal_on_life_loss: a lost life ends the learner's episode (not the game).
+    :param max_episode_frames: emulator frames before truncation (108k).
+    """
+    import ale_py
+
+    if game not in ATARI100K_GAMES:
+        raise ValueError(f"unknown Atari 100k game {game!r}; valid: {list(ATARI100K_GAMES)}")
+    if not 0.0 <= repeat_action_probability <= 1.0:
+        raise ValueError(f"repeat_action_probability must be in [0, 1], got {repeat_action_probability}")
+    gym.register_envs(ale_py)
+    env = gym.make(
+        f"ALE/{game}-v5",
+        frameskip=1,
+        repeat_action_probability=repeat_action_probability,
+        full_action_space=False,
+        max_num_frames_per_episode=max_episode_frames,
+        render_mode=render_mode,
+    )
+    env = AtariPreprocessing(
+        env, noop_max=noop_max, frame_skip=frame_skip, screen_size=screen_size, grayscale_obs=True
+    )
+    if terminal_on_life_loss:
+        env = EpisodicLifeEnv(env)
+    if clip_rewards:
+        env = ClipRewardEnv(env)
+    return FrameStackObservation(env, frame_stack, padding_type="reset")
