@@ -8,6 +8,8 @@ TensorBoard logs default to ``logs/tensorboard``, evaluation to the paper's prot
 rest: ``-params key:value`` overrides, ``--seed``, ``--save-freq``, ``-optimize`` (Optuna), ...
 Bad algo keys, env ids and hyperparameters are rejected before anything is built.
 
+For ``atari100k-*`` ids the evaluation env defaults to whole games with unclipped scores.
+
 ``--demo`` runs a reduced-scale job (a few minutes on a 2-core CPU; the numbers it changes are
 printed) instead of the paper's budget.
 """
@@ -20,6 +22,7 @@ import sys
 from pathlib import Path
 
 import sb3_alix  # noqa: F401  (MUJOCO_GL default, env ids)
+from sb3_alix.envs.atari import EVAL_KWARGS
 from sb3_alix.zoo import (
     check_algo,
     check_env_id,
@@ -86,6 +89,9 @@ def build_zoo_argv(argv: list[str]) -> tuple[list[str], argparse.Namespace]:
     for flag, value in defaults.items():
         if flag not in rest:
             zoo_argv += [flag, value]
+    if args.env.startswith("atari100k-") and "--eval-env-kwargs" not in rest:
+        # the paper scores whole games with raw rewards; training clips them
+        zoo_argv += ["--eval-env-kwargs", *(f"{k}:{v}" for k, v in EVAL_KWARGS.items())]
     if not args.no_progress:
         zoo_argv.append("--progress")
     return zoo_argv + rest, args

@@ -12,6 +12,7 @@ from typing import Any
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_alix.dqn_alix import DER, DQNALIX
 from sb3_alix.envs import check_env_id  # noqa: F401  (re-exported for train.py)
 from sb3_alix.schedules import parse_schedule
 from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug
@@ -22,6 +23,8 @@ ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
     "drqv2": DrQV2,
     "drqv2_adaptive": DrQV2Adaptive,
     "td3_noaug": TD3NoAug,
+    "dqn_alix": DQNALIX,
+    "der": DER,
 }
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
 
@@ -55,14 +58,27 @@ def sample_td3_alix_params(trial, n_actions: int, n_envs: int, additional_args: 
     }
 
 
+def sample_dqn_alix_params(trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """Optuna search space around the paper's Atari 100k settings (table 7)."""
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 1e-3, log=True),
+        "n_steps": trial.suggest_categorical("n_steps", [1, 3, 5, 10]),
+        "gradient_steps": trial.suggest_categorical("gradient_steps", [1, 2]),
+        "target_update_interval": trial.suggest_categorical("target_update_interval", [1, 2000]),
+    }
+
+
+SAMPLERS = {key: sample_td3_alix_params for key in ("td3_alix", "td3_lix", "drqv2", "drqv2_adaptive", "td3_noaug")}
+SAMPLERS |= {"dqn_alix": sample_dqn_alix_params, "der": sample_dqn_alix_params}
+
+
 def register_with_rl_zoo() -> None:
     """Add our algorithms to rl-zoo3's (shared) registries; harmless to call twice."""
     from rl_zoo3 import hyperparams_opt, utils
 
     utils.ALGOS.update(ALGORITHMS)
-    for key in ALGORITHMS:
-        hyperparams_opt.HYPERPARAMS_SAMPLER[key] = sample_td3_alix_params
-        hyperparams_opt.HYPERPARAMS_CONVERTER[key] = dict
+    hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
+    hyperparams_opt.HYPERPARAMS_CONVERTER.update({key: dict for key in ALGORITHMS})
 
 
 def default_config(algo: str) -> Path:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from sb3_alix.envs import EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
+from sb3_alix.envs.registration import ATARI100K_TASKS, EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
 from sb3_alix.zoo import ALGORITHMS, check_hyperparameters, config_for, default_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -19,10 +19,14 @@ train_cli = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(train_cli)
 
 
+TASKS = {key: PAPER_MEDIUM_TASKS + PAPER_HARD_TASKS + EASY_TASKS for key in ALGORITHMS}
+TASKS |= {"dqn_alix": ATARI100K_TASKS, "der": ATARI100K_TASKS}
+
+
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
 def test_every_config_covers_every_task_with_valid_keys(algo):
     table = yaml.safe_load(default_config(algo).read_text())
-    for env_id in PAPER_MEDIUM_TASKS + PAPER_HARD_TASKS + EASY_TASKS:
+    for env_id in TASKS[algo]:
         assert env_id in table, f"{algo}.yml lacks {env_id}"
         check_hyperparameters(ALGORITHMS[algo], config_for(default_config(algo), env_id))
 
