@@ -132,9 +132,27 @@ def _mix_axis_adjoint(g: th.Tensor, f: int, a: float | th.Tensor, dim: int, out:
     return out
 
 
-def _mix_2d(z: th.Tensor, fx: int, ax, fy: int, ay, adjoint: bool, out: th.Tensor) -> th.Tensor:
-    """Both axes of the mix (x then y), or of its adjoint (y then x), writing into ``out``."""
-    tmp = th.empty_like(z)
+_SCRATCH: dict[tuple, th.Tensor] = {}
+
+
+def _scratch_like(z: th.Tensor, role: str) -> th.Tensor:
+    """A reused buffer for an intermediate that never outlives one mixing call (one per role,
+    shape, dtype and device: a handful, the encoder's map shapes).
+
+    Fresh multi-MB CPU allocations are page-faulted on first touch, which costs as much as a
+    whole pass over the map; reusing the buffers removes that cost. They stay allocated (about
+    55 MB per DrQ-v2 layer at batch 256) and are not meant for concurrent Python threads.
+    """
+    key = (role, tuple(z.shape), z.dtype, z.device)
+    if key not in _SCRATCH:
+        _SCRATCH[key] = th.empty_like(z, memory_format=th.contiguous_format)
+    return _SCRATCH[key]
+
+
+def _mix_2d(
+    z: th.Tensor, fx: int, ax, fy: int, ay, adjoint: bool, out: th.Tensor, tmp: th.Tensor
+) -> th.Tensor:
+    """Both axes of the mix (x then y), or of its adjoint (y then x), through ``tmp`` into ``out``."""
     if adjoint:
         return _mix_axis_adjoint(_mix_axis_adjoint(z, fy, ay, -2, tmp), fx, ax, -1, out)
     return _mix_axis(_mix_axis(z, fx, ax, -1, tmp), fy, ay, -2, out)
@@ -149,11 +167,16 @@ class _SharedShiftMix(th.autograd.Function):
     def forward(ctx, z: th.Tensor, dx: float, dy: float) -> th.Tensor:  # type: ignore[override]
         fx, fy = math.floor(dx), math.floor(dy)
         ctx.args = (fx, dx - fx, fy, dy - fy)
-        return _mix_2d(z, *ctx.args, adjoint=False, out=th.empty_like(z))
+        return _mix_2d(z, *ctx.args, adjoint=False, out=th.empty_like(z), tmp=_scratch_like(z, "tmp"))
 
     @staticmethod
     def backward(ctx, grad: th.Tensor):  # type: ignore[override]
-        return _mix_2d(grad.contiguous(), *ctx.args, adjoint=True, out=th.empty_like(grad)), None, None
+        grad = grad.contiguous()
+        return (
+            _mix_2d(grad, *ctx.args, adjoint=True, out=th.empty_like(grad), tmp=_scratch_like(grad, "tmp")),
+            None,
+            None,
+        )
 
 
 class _PerSampleShiftMix(th.autograd.Function):
@@ -182,15 +205,15 @@ class _PerSampleShiftMix(th.autograd.Function):
     def _apply(
         z: th.Tensor, order: th.Tensor, floors: th.Tensor, fracs: th.Tensor, adjoint: bool
     ) -> th.Tensor:
-        grouped = z.index_select(0, order)
-        mixed = th.empty_like(grouped)
+        grouped = th.index_select(z, 0, order, out=_scratch_like(z, "grouped"))
+        mixed, tmp = _scratch_like(z, "mixed"), _scratch_like(z, "tmp")
         _, sizes = th.unique_consecutive(floors, dim=0, return_counts=True)
         start = 0
         for size in sizes.tolist():
             part = slice(start, start + size)
             fx, fy = floors[start].tolist()
             ax, ay = fracs[part, 0].view(-1, 1, 1, 1), fracs[part, 1].view(-1, 1, 1, 1)
-            _mix_2d(grouped[part], fx, ax, fy, ay, adjoint, out=mixed[part])
+            _mix_2d(grouped[part], fx, ax, fy, ay, adjoint, out=mixed[part], tmp=tmp[part])
             start += size
         return th.empty_like(z).index_copy_(0, order, mixed)
 
