@@ -7,7 +7,6 @@ so each is a switch (all on by default). :class:`DER` is the same agent without 
 
 from __future__ import annotations
 
-import warnings
 from typing import Any, ClassVar
 
 import numpy as np
@@ -20,7 +19,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import LinearSchedule
 
-from sb3_alix.buffers import FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer
+from sb3_alix.agent_setup import frame_replay_warning_silenced, use_frame_replay, with_regularizer
+from sb3_alix.buffers import PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
 from sb3_alix.layers import regularization
 
@@ -104,15 +104,7 @@ class DQNALIX(OffPolicyAlgorithm):
             raise ValueError(f"target_update_interval must be a positive int, got {target_update_interval!r}")
         if not 0.0 <= per_beta0 <= 1.0:
             raise ValueError(f"per_beta0 must be in [0, 1], got {per_beta0}")
-        policy_kwargs = dict(policy_kwargs or {})
-        encoder_kwargs = dict(policy_kwargs.get("encoder_kwargs", {}))
-        if regularizer is not None and encoder_kwargs.get("regularizer", regularizer) != regularizer:
-            raise ValueError(
-                f"regularizer={regularizer!r} conflicts with policy_kwargs.encoder_kwargs.regularizer="
-                f"{encoder_kwargs['regularizer']!r}"
-            )
-        encoder_kwargs.setdefault("regularizer", regularizer or self.default_regularizer)
-        policy_kwargs["encoder_kwargs"] = encoder_kwargs
+        policy_kwargs = with_regularizer(policy_kwargs, regularizer, self.default_regularizer)
         for key, value in (("dueling", dueling), ("noisy", noisy), ("distributional", distributional)):
             _merge_policy_kwarg(policy_kwargs, key, value)
         policy_kwargs["optimizer_kwargs"] = {"eps": adam_eps, **policy_kwargs.get("optimizer_kwargs", {})}
@@ -161,22 +153,12 @@ class DQNALIX(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        if self.replay_buffer_class is None:
-            if self.prioritized_replay:
-                self.replay_buffer_class = PrioritizedFrameStackNStepReplayBuffer
-                self.replay_buffer_kwargs = {"alpha": self.per_alpha, "beta": self.per_beta0}
-            else:
-                self.replay_buffer_class = FrameStackNStepReplayBuffer
-            self.replay_buffer_kwargs = {
-                "n_steps": self.n_steps,
-                "gamma": self.gamma,
-                "frame_stack": self.obs_frame_stack,
-                **self.replay_buffer_kwargs,
-            }
-        with warnings.catch_warnings():
-            if issubclass(self.replay_buffer_class, FrameStackNStepReplayBuffer):
-                # SB3 warns that it won't set up n-step returns for a custom buffer: ours does
-                warnings.filterwarnings("ignore", message=".*n_steps.*is ignored")
+        if self.prioritized_replay:
+            per = {"alpha": self.per_alpha, "beta": self.per_beta0}
+            use_frame_replay(self, self.obs_frame_stack, PrioritizedFrameStackNStepReplayBuffer, **per)
+        else:
+            use_frame_replay(self, self.obs_frame_stack)
+        with frame_replay_warning_silenced(self):
             super()._setup_model()
         self.exploration_schedule = LinearSchedule(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction

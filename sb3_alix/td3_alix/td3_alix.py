@@ -8,7 +8,6 @@ and :class:`TD3NoAug` (none).
 
 from __future__ import annotations
 
-import warnings
 from typing import Any, ClassVar
 
 import numpy as np
@@ -21,7 +20,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_alix.buffers import FrameStackNStepReplayBuffer
+from sb3_alix.agent_setup import frame_replay_warning_silenced, use_frame_replay, with_regularizer
 from sb3_alix.layers import regularization
 from sb3_alix.schedules import parse_schedule
 from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action
@@ -83,15 +82,7 @@ class TD3ALIX(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        policy_kwargs = dict(policy_kwargs or {})
-        encoder_kwargs = dict(policy_kwargs.get("encoder_kwargs", {}))
-        if regularizer is not None and encoder_kwargs.get("regularizer", regularizer) != regularizer:
-            raise ValueError(
-                f"regularizer={regularizer!r} conflicts with policy_kwargs.encoder_kwargs.regularizer="
-                f"{encoder_kwargs['regularizer']!r}"
-            )
-        encoder_kwargs.setdefault("regularizer", regularizer or self.default_regularizer)
-        policy_kwargs["encoder_kwargs"] = encoder_kwargs
+        policy_kwargs = with_regularizer(policy_kwargs, regularizer, self.default_regularizer)
         super().__init__(
             policy,
             env,
@@ -126,18 +117,8 @@ class TD3ALIX(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        if self.replay_buffer_class is None:
-            self.replay_buffer_class = FrameStackNStepReplayBuffer
-            self.replay_buffer_kwargs = {
-                "n_steps": self.n_steps,
-                "gamma": self.gamma,
-                "frame_stack": self.obs_frame_stack,
-                **self.replay_buffer_kwargs,
-            }
-        with warnings.catch_warnings():
-            if issubclass(self.replay_buffer_class, FrameStackNStepReplayBuffer):
-                # SB3 warns that it won't set up n-step returns for a custom buffer: ours does
-                warnings.filterwarnings("ignore", message=".*n_steps.*is ignored")
+        use_frame_replay(self, self.obs_frame_stack)
+        with frame_replay_warning_silenced(self):
             super()._setup_model()
         self._std_at = parse_schedule(self.std_schedule)
         self.policy.exploration_std = self._std_at(self.num_timesteps)

@@ -1,0 +1,63 @@
+"""Set-up shared by our off-policy agents (TD3ALIX, DQNALIX): the encoder's regulariser choice
+and the default frame-deduplicating n-step replay buffer.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from collections.abc import Iterator
+from typing import Any
+
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+from sb3_alix.buffers import FrameStackNStepReplayBuffer
+
+
+def with_regularizer(
+    policy_kwargs: dict[str, Any] | None, regularizer: str | None, default: str
+) -> dict[str, Any]:
+    """``policy_kwargs`` whose ``encoder_kwargs.regularizer`` is ``regularizer`` (else ``default``);
+    a different value already in ``encoder_kwargs`` is an error, not silently overridden.
+    """
+    policy_kwargs = dict(policy_kwargs or {})
+    encoder_kwargs = dict(policy_kwargs.get("encoder_kwargs", {}))
+    if regularizer is not None and encoder_kwargs.get("regularizer", regularizer) != regularizer:
+        raise ValueError(
+            f"regularizer={regularizer!r} conflicts with policy_kwargs.encoder_kwargs.regularizer="
+            f"{encoder_kwargs['regularizer']!r}"
+        )
+    encoder_kwargs.setdefault("regularizer", regularizer or default)
+    policy_kwargs["encoder_kwargs"] = encoder_kwargs
+    return policy_kwargs
+
+
+def use_frame_replay(
+    algo: OffPolicyAlgorithm,
+    obs_frame_stack: int,
+    buffer_class: type[FrameStackNStepReplayBuffer] = FrameStackNStepReplayBuffer,
+    **buffer_defaults: Any,
+) -> None:
+    """Unless the user chose a buffer: ours, with the algorithm's ``n_steps`` and ``gamma``
+    (SB3 sets up n-step returns only for its own buffers). User ``replay_buffer_kwargs`` win.
+    """
+    if algo.replay_buffer_class is None:
+        algo.replay_buffer_class = buffer_class
+        algo.replay_buffer_kwargs = {
+            "n_steps": algo.n_steps,
+            "gamma": algo.gamma,
+            "frame_stack": obs_frame_stack,
+            **buffer_defaults,
+            **algo.replay_buffer_kwargs,
+        }
+
+
+@contextlib.contextmanager
+def frame_replay_warning_silenced(algo: OffPolicyAlgorithm) -> Iterator[None]:
+    """SB3's ``_setup_model`` warns that it sets up no n-step returns for a custom buffer; ours
+    computes them itself, so inside this block that warning is dropped for our buffers only.
+    """
+    with warnings.catch_warnings():
+        if issubclass(algo.replay_buffer_class, FrameStackNStepReplayBuffer):
+            warnings.filterwarnings("ignore", message=".*n_steps.*is ignored")
+        yield
