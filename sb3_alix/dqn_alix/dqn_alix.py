@@ -153,11 +153,19 @@ class DQNALIX(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
+        # Atari episodes last hundreds of agent steps: a start-frame ring for >= 100-step episodes
+        # keeps replay at ~1.015 frames per transition (the default 25 gives ~1.045)
         if self.prioritized_replay:
             per = {"alpha": self.per_alpha, "beta": self.per_beta0}
-            use_frame_replay(self, self.obs_frame_stack, PrioritizedFrameStackNStepReplayBuffer, **per)
+            use_frame_replay(
+                self,
+                self.obs_frame_stack,
+                PrioritizedFrameStackNStepReplayBuffer,
+                min_episode_length=100,
+                **per,
+            )
         else:
-            use_frame_replay(self, self.obs_frame_stack)
+            use_frame_replay(self, self.obs_frame_stack, min_episode_length=100)
         with frame_replay_warning_silenced(self):
             super()._setup_model()
         self.exploration_schedule = LinearSchedule(
