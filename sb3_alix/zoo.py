@@ -68,7 +68,9 @@ def sample_dqn_alix_params(trial, n_actions: int, n_envs: int, additional_args: 
     }
 
 
-SAMPLERS = {key: sample_td3_alix_params for key in ("td3_alix", "td3_lix", "drqv2", "drqv2_adaptive", "td3_noaug")}
+SAMPLERS = {
+    key: sample_td3_alix_params for key in ("td3_alix", "td3_lix", "drqv2", "drqv2_adaptive", "td3_noaug")
+}
 SAMPLERS |= {"dqn_alix": sample_dqn_alix_params, "der": sample_dqn_alix_params}
 
 
