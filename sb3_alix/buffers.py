@@ -196,7 +196,16 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         infos: list[dict[str, Any]],
     ) -> None:
         """Store one step of every env: the newest frame of ``next_obs``, plus the reset frame of ``obs``
-        for envs starting an episode (raises ``ValueError`` if the frames break the stacking convention)."""
+        for envs starting an episode (raises ``ValueError`` if the frames break the stacking convention,
+        or if a reward or action is NaN/Inf; nothing is written then)."""
+        for name, values in (("reward", reward), ("action", action)):
+            values = np.asarray(values, dtype=np.float64).reshape(self.n_envs, -1)
+            bad = np.flatnonzero(~np.isfinite(values).all(axis=1))
+            if bad.size:
+                raise ValueError(
+                    f"non-finite {name} {values[bad[0]].tolist()} from env {int(bad[0])} at transition "
+                    f"{self.pos}: fix the environment (or wrap it to clip/replace values); the buffer is unchanged"
+                )
         obs = np.asarray(obs).reshape((self.n_envs, *self.obs_shape))
         next_obs = np.asarray(next_obs).reshape((self.n_envs, *self.obs_shape))
         c = self.frame_shape[0]

@@ -362,15 +362,16 @@ def nd_score(
     """
     if grad.dim() != 4:
         raise ValueError(f"nd_score expects a (B, C, H, W) map, got shape {tuple(grad.shape)}")
-    grad = grad.detach().float()
+    # float64: squares of large float32 gradients (> ~1e19) would overflow to inf / inf = nan
+    grad = grad.detach().double()
     g = grad.mean(0) if batch_mean else grad
     neighbours, centre = _neighbour_differences(g)
     noise = (neighbours - centre).pow(2).mean(0)
     if form == "released":
         signal = neighbours.pow(2).mean(0)
-        return th.log1p(noise / (signal + eps)).mean()
+        return th.log1p(noise / (signal + eps)).mean().float()
     if form == "paper":
-        return (noise / (centre.pow(2) + eps)).mean()
+        return (noise / (centre.pow(2) + eps)).mean().float()
     raise ValueError(f"unknown ND form {form!r}; valid: 'released', 'paper'")
 
 

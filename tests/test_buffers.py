@@ -563,3 +563,26 @@ def test_sac_with_several_envs(one_torch_thread):
     assert buf.n_envs == 2 and buf.full
     sample = buf.sample(8)
     assert sample.observations.shape == (8, 6, 36, 36) and sample.discounts.shape == (8, 1)
+
+
+@pytest.mark.parametrize("field", ["reward", "action"])
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_reward_or_action_is_caught_where_it_enters(field, bad):
+    obs_space = gym.spaces.Box(0, 255, (6, 4, 4), np.uint8)
+    buf = FrameStackNStepReplayBuffer(50, obs_space, ACTIONS, device="cpu", n_envs=2, frame_stack=2)
+    frame = np.full((2, 3, 4, 4), 7, dtype=np.uint8)
+    obs = np.concatenate([frame, frame], axis=1)
+    next_obs = np.concatenate([frame, frame + 1], axis=1)
+    good = dict(action=np.zeros((2, 2), np.float32), reward=np.ones(2))
+    buf.add(obs, next_obs, good["action"], good["reward"], np.zeros(2), [{}, {}])
+    before = (buf.pos, buf.frames.copy(), buf.rewards.copy())
+    values = {k: v.copy() for k, v in good.items()}
+    values[field].reshape(2, -1)[1, 0] = bad
+    with pytest.raises(ValueError, match=f"non-finite {field}.*env 1"):
+        buf.add(next_obs, np.concatenate([frame + 1, frame + 2], axis=1), values["action"], values["reward"],
+                np.zeros(2), [{}, {}])  # fmt: skip
+    assert (
+        buf.pos == before[0]
+        and np.array_equal(buf.frames, before[1])
+        and np.array_equal(buf.rewards, before[2])
+    )

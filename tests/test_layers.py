@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 import torch as th
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sb3_alix.layers import (
     ALIX,
@@ -328,3 +330,23 @@ def test_adaptive_random_shift_uses_s():
     assert th.allclose(aug(x), x, atol=1e-6)
     shift.S.fill_(3.0)
     assert not th.allclose(aug(x), x)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    scale=st.sampled_from([0.0, 1e-30, 1e-12, 1.0, 1e12, 1e30]),
+    seed=st.integers(0, 2**16),
+    form=st.sampled_from(["released", "paper"]),
+)
+def test_nd_and_s_stay_finite_for_zero_tiny_and_huge_gradients(scale, seed, form):
+    gen = th.Generator().manual_seed(seed)
+    grad = th.randn(4, 3, 6, 6, generator=gen) * scale
+    nd = nd_score(grad, form=form)
+    assert th.isfinite(nd) and nd >= 0
+    shift = AdaptiveShift(initial_shift=1.0)
+    probe = NDProbe(shift)
+    z = th.randn(4, 3, 6, 6, requires_grad=True)
+    for _ in range(3):
+        probe(z).backward(grad)
+    assert math.isfinite(shift.S.item()) and shift.min_shift <= shift.S.item() <= shift.max_shift
+    assert all(th.isfinite(t) for t in (shift.adam_m, shift.adam_v))
