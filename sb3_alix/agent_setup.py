@@ -1,5 +1,5 @@
-"""Set-up shared by our off-policy agents (TD3ALIX, DQNALIX): the encoder's regulariser choice
-and the default frame-deduplicating n-step replay buffer.
+"""Pieces shared by our off-policy agents (TD3ALIX, DQNALIX): the encoder's regulariser choice,
+the default frame-deduplicating n-step replay buffer, and the A-LIX logging.
 """
 
 from __future__ import annotations
@@ -9,9 +9,11 @@ import warnings
 from collections.abc import Iterator
 from typing import Any
 
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
+from sb3_alix.extractors import ALIXCnn
 
 
 def with_regularizer(
@@ -61,3 +63,12 @@ def frame_replay_warning_silenced(algo: OffPolicyAlgorithm) -> Iterator[None]:
         if issubclass(algo.replay_buffer_class, FrameStackNStepReplayBuffer):
             warnings.filterwarnings("ignore", message=".*n_steps.*is ignored")
         yield
+
+
+def record_alix(logger: Logger, encoder: ALIXCnn) -> None:
+    """Log ``alix/nd`` (mean ND since the last call) and ``alix/S`` (the radius now, pixels)."""
+    nd = encoder.nd_probe.pop_mean_nd()
+    if nd is not None:
+        logger.record_mean("alix/nd", nd)
+    if encoder.adaptive_shift is not None:
+        logger.record("alix/S", encoder.adaptive_shift.S.item())

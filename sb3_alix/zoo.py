@@ -69,9 +69,9 @@ def sample_dqn_alix_params(trial, n_actions: int, n_envs: int, additional_args: 
 
 
 SAMPLERS = {
-    key: sample_td3_alix_params for key in ("td3_alix", "td3_lix", "drqv2", "drqv2_adaptive", "td3_noaug")
+    key: sample_dqn_alix_params if issubclass(cls, DQNALIX) else sample_td3_alix_params
+    for key, cls in ALGORITHMS.items()
 }
-SAMPLERS |= {"dqn_alix": sample_dqn_alix_params, "der": sample_dqn_alix_params}
 
 
 def register_with_rl_zoo() -> None:

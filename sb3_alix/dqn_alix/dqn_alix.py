@@ -19,7 +19,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import LinearSchedule
 
-from sb3_alix.agent_setup import frame_replay_warning_silenced, use_frame_replay, with_regularizer
+from sb3_alix.agent_setup import (
+    frame_replay_warning_silenced,
+    record_alix,
+    use_frame_replay,
+    with_regularizer,
+)
 from sb3_alix.buffers import PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
 from sb3_alix.layers import regularization
@@ -236,11 +241,7 @@ class DQNALIX(OffPolicyAlgorithm):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", np.mean(losses))
-        nd = self.encoder.nd_probe.pop_mean_nd()
-        if nd is not None:
-            self.logger.record_mean("alix/nd", nd)
-        if self.encoder.adaptive_shift is not None:
-            self.logger.record("alix/S", self.encoder.adaptive_shift.S.item())
+        record_alix(self.logger, self.encoder)
 
     def predict(
         self,

@@ -20,7 +20,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_alix.agent_setup import frame_replay_warning_silenced, use_frame_replay, with_regularizer
+from sb3_alix.agent_setup import (
+    frame_replay_warning_silenced,
+    record_alix,
+    use_frame_replay,
+    with_regularizer,
+)
 from sb3_alix.layers import regularization
 from sb3_alix.schedules import parse_schedule
 from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action
@@ -175,11 +180,7 @@ class TD3ALIX(OffPolicyAlgorithm):
         self.logger.record("train/actor_loss", np.mean(actor_losses))
         self.logger.record("train/q_mean", np.mean(q_values))
         self.logger.record("train/actor_std", std)
-        nd = self.encoder.nd_probe.pop_mean_nd()
-        if nd is not None:
-            self.logger.record_mean("alix/nd", nd)
-        if self.encoder.adaptive_shift is not None:
-            self.logger.record("alix/S", self.encoder.adaptive_shift.S.item())
+        record_alix(self.logger, self.encoder)
 
     def learn(
         self,
