@@ -10,6 +10,11 @@ Bad algo keys, env ids and hyperparameters are rejected before anything is built
 
 For ``atari100k-*`` ids the evaluation env defaults to whole games with unclipped scores.
 
+Checkpoints (docs/checkpoints.md): every ``--checkpoint-freq`` agent steps (default 100000; 0: off) the
+run writes a resumable checkpoint to ``<run folder>/checkpoints`` (the newest ``--keep-checkpoints``
+are kept); ``python train.py --resume <run folder>`` continues it with its original arguments
+(``--resume-fallback``: use the newest good checkpoint if the newest is damaged).
+
 ``--demo`` runs a reduced-scale job (a few minutes on a 2-core CPU; the numbers it changes are
 printed) instead of the paper's budget.
 """
@@ -17,12 +22,16 @@ printed) instead of the paper's budget.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
+from unittest import mock
 
 import sb3_alix  # noqa: F401  (MUJOCO_GL default, env ids)
+from sb3_alix.checkpoints import CheckpointError, find_checkpoint
 from sb3_alix.envs.atari import EVAL_KWARGS
+from sb3_alix.experiment import TRAIN_ARGS, ResumableExperimentManager, run_folder_of
 from sb3_alix.zoo import (
     check_algo,
     check_env_id,
@@ -54,7 +63,36 @@ def _pre_parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     parser.add_argument("-tb", "--tensorboard-log", default=None)
     parser.add_argument("--demo", action="store_true")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--checkpoint-freq", type=int, default=100_000)
+    parser.add_argument("--keep-checkpoints", type=int, default=2)
+    parser.add_argument("--resume", default=None)
+    parser.add_argument("--resume-fallback", action="store_true")
     return parser.parse_known_args(argv)
+
+
+RESUME_ALLOWED = {"--resume", "--resume-fallback", "--no-progress"}
+
+
+def resolve_resume(argv: list[str]) -> tuple[list[str], Path | None]:
+    """For ``--resume PATH``: the run's original train.py arguments and the checkpoint to continue from."""
+    args, _ = _pre_parse(argv)
+    if args.resume is None:
+        return argv, None
+    extra = [a for a in argv if a.startswith("-") and a.split("=")[0] not in RESUME_ALLOWED]
+    if extra:
+        raise ValueError(f"--resume continues a run with its own arguments; drop {' '.join(extra)}")
+    try:
+        checkpoint = find_checkpoint(args.resume, fallback=args.resume_fallback)
+    except CheckpointError as error:
+        raise ValueError(str(error)) from error
+    saved = run_folder_of(checkpoint) / TRAIN_ARGS
+    if not saved.is_file():
+        raise ValueError(f"{saved} is missing: the run folder was not made by train.py")
+    original = json.loads(saved.read_text())
+    if Path(original["cwd"]).resolve() != Path.cwd().resolve():
+        print(f"Resuming in {original['cwd']}, where the run started (its paths are relative to it)")
+        os.chdir(original["cwd"])
+    return original["argv"] + (["--no-progress"] if args.no_progress else []), checkpoint.resolve()
 
 
 def _params_dict(pairs: list[str]) -> dict:
@@ -73,6 +111,11 @@ def build_zoo_argv(argv: list[str]) -> tuple[list[str], argparse.Namespace]:
         return ["--help"], args
     algo_cls = check_algo(args.algo)
     check_env_id(args.env)
+    if args.checkpoint_freq < 0 or args.keep_checkpoints < 1:
+        raise ValueError(
+            f"--checkpoint-freq must be >= 0 and --keep-checkpoints >= 1, got {args.checkpoint_freq} and "
+            f"{args.keep_checkpoints}"
+        )
     config_file = Path(args.conf_file) if args.conf_file else default_config(args.algo)
     if not config_file.is_file():
         raise ValueError(f"config file {config_file} does not exist")
@@ -97,12 +140,8 @@ def build_zoo_argv(argv: list[str]) -> tuple[list[str], argparse.Namespace]:
     return zoo_argv + rest, args
 
 
-def print_summary(args: argparse.Namespace) -> None:
-    from rl_zoo3.utils import get_latest_run_id
-
+def print_summary(args: argparse.Namespace, run_dir: Path) -> None:
     env_name = args.env
-    run_id = get_latest_run_id(os.path.join(args.log_folder, args.algo), env_name)
-    run_dir = Path(args.log_folder, args.algo, f"{env_name}_{run_id}")
     tb_root = Path(args.tensorboard_log or os.path.join(args.log_folder, "tensorboard"), env_name)
     print("\n" + "=" * 72)
     print(f"Run folder:      {run_dir}  (model, config, evaluations.npz)")
@@ -112,20 +151,37 @@ def print_summary(args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    zoo_argv, args = build_zoo_argv(list(sys.argv[1:] if argv is None else argv))
+    argv, resume_from = resolve_resume(list(sys.argv[1:] if argv is None else argv))
+    zoo_argv, args = build_zoo_argv(argv)
     register_with_rl_zoo()
     if args.demo:
         print(f"Demo run (reduced scale, not the paper's budget): {DEMO_OVERRIDES} {DEMO_EVAL}")
-    from rl_zoo3.train import train
+    import rl_zoo3.train
 
+    managers: list[ResumableExperimentManager] = []
+
+    def experiment_manager(*manager_args, **manager_kwargs) -> ResumableExperimentManager:
+        manager = ResumableExperimentManager(
+            *manager_args,
+            checkpoint_freq=args.checkpoint_freq,
+            keep_checkpoints=args.keep_checkpoints,
+            train_argv=[a for a in argv if a != "--no-progress"],
+            resume_from=resume_from,
+            **manager_kwargs,
+        )
+        managers.append(manager)
+        return manager
+
+    # rl-zoo3's train() parses its options and builds the experiment; ours adds checkpoints and resuming
     sys.argv = ["train.py", *zoo_argv]
-    train()
-    if zoo_argv != ["--help"]:
-        print_summary(args)
+    with mock.patch.object(rl_zoo3.train, "ExperimentManager", experiment_manager):
+        rl_zoo3.train.train()
+    if managers:
+        print_summary(args, Path(managers[0].save_path))
 
 
 if __name__ == "__main__":
     try:
         main()
-    except ValueError as error:
+    except (ValueError, CheckpointError) as error:
         sys.exit(f"train.py: error: {error}")

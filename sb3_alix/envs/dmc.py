@@ -182,6 +182,35 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         info = {"state": self._state(time_step.observation), "discount": float(discount)}
         return self._observation(), float(reward), terminated, truncated, info
 
+    def snapshot(self) -> dict[str, Any] | None:
+        """The episode in progress: a copy of the physics (model and data, so per-episode model changes such
+        as target positions are kept), the dm_env step counter, the frame stack and the task's random
+        state (see :mod:`sb3_alix.run_state`). ``None`` for reach_duplo (a composer env)."""
+        if not isinstance(self._env, control.Environment):
+            return None
+        return {
+            "physics": None if self._needs_reset else self._env.physics.copy(share_model=False),
+            "step_count": self._env._step_count,
+            "reset_next_step": self._env._reset_next_step,
+            "frames": [frame.copy() for frame in self._frames],
+            "needs_reset": self._needs_reset,
+            "random": self._random.get_state(),
+            "np_random": self.np_random.bit_generator.state,
+        }
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        if snapshot["physics"] is not None:
+            self._env._physics.free()
+            self._env._physics = snapshot["physics"].copy(share_model=False)
+            self._camera = engine.Camera(self._env.physics, self.image_size, self.image_size, self.camera_id)
+        self._env._step_count = snapshot["step_count"]
+        self._env._reset_next_step = snapshot["reset_next_step"]
+        self._frames.clear()
+        self._frames.extend(frame.copy() for frame in snapshot["frames"])
+        self._needs_reset = snapshot["needs_reset"]
+        self._random.set_state(snapshot["random"])
+        self.np_random.bit_generator.state = snapshot["np_random"]
+
     def render(self) -> np.ndarray | None:
         """The newest frame as ``(image_size, image_size, 3)`` uint8, or ``None`` without render_mode."""
         if self.render_mode is None or not self._frames:

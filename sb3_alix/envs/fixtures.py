@@ -140,6 +140,25 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         truncated = self._steps >= self.episode_length
         return self._observation(), reward, False, truncated, {"state": self._state()}
 
+    def snapshot(self) -> dict[str, Any]:
+        """The episode in progress and the env's random state (see :mod:`sb3_alix.run_state`)."""
+        return {
+            "agent": self._agent.copy(),
+            "goal": self._goal.copy(),
+            "steps": self._steps,
+            "frames": [frame.copy() for frame in self._frames],
+            "rgb": None if self._rgb is None else self._rgb.copy(),
+            "np_random": self.np_random.bit_generator.state,
+        }
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        self._agent, self._goal = snapshot["agent"].copy(), snapshot["goal"].copy()
+        self._steps = snapshot["steps"]
+        self._frames.clear()
+        self._frames.extend(frame.copy() for frame in snapshot["frames"])
+        self._rgb = None if snapshot["rgb"] is None else snapshot["rgb"].copy()
+        self.np_random.bit_generator.state = snapshot["np_random"]
+
     def scripted_action(self, state: np.ndarray) -> np.ndarray | int:
         """The greedy action towards the goal, from the true ``info["state"]`` (a reference policy)."""
         delta = np.asarray(state[2:4], np.float64) - np.asarray(state[0:2], np.float64)

@@ -1,0 +1,247 @@
+"""Resumable checkpoints: everything a run needs to continue as if it had never stopped (issue 7).
+
+A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` holding
+
+* ``model.zip``: SB3's save: the policy (with A-LIX's S and its Adam moments, which are buffers), every
+  optimizer, and the algorithm's attributes (step and update counters, the schedules' progress, the
+  action space with its RNG, the last observation);
+* ``replay_buffer.pkl``: the replay buffer (``save_replay_buffer``);
+* ``run_state.pkl``: global RNG states, env episodes in progress, callback counters and evaluation
+  history (:mod:`sb3_alix.run_state`);
+* ``manifest.json``, written last: the step and each file's size and SHA-256.
+
+It is written to a hidden sibling folder and renamed into place, so a crash leaves either the whole
+checkpoint or none of it; only the newest ``keep`` are kept. :func:`find_checkpoint` checks every file
+against the manifest and names the first that is missing, truncated or corrupted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import shutil
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.utils import check_for_correct_spaces
+
+from sb3_alix import run_state
+
+CHECKPOINTS_DIR = "checkpoints"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that can't be used: missing, truncated or corrupted files."""
+
+
+def _step_dir(folder: Path, step: int) -> Path:
+    return folder / f"step_{step:010d}"
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as file:
+        for block in iter(lambda: file.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def list_checkpoints(folder: str | Path) -> list[Path]:
+    """Checkpoint folders under ``folder`` (a run's ``checkpoints/``), oldest first."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_dir() and p.name.startswith("step_"))
+
+
+def validate(checkpoint: str | Path) -> dict[str, Any]:
+    """The manifest of ``checkpoint`` after checking every file it lists; raises :class:`CheckpointError`."""
+    checkpoint = Path(checkpoint)
+    manifest_path = checkpoint / MANIFEST
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        files = manifest["files"]
+    except FileNotFoundError as error:
+        raise CheckpointError(
+            f"checkpoint {checkpoint} has no {MANIFEST} (not a checkpoint folder?)"
+        ) from error
+    except (ValueError, KeyError, TypeError) as error:
+        raise CheckpointError(f"checkpoint file {manifest_path} is corrupted: {error}") from error
+    for name, expected in files.items():
+        path = checkpoint / name
+        if not path.is_file():
+            raise CheckpointError(f"checkpoint file {path} is missing")
+        size = path.stat().st_size
+        if size != expected["bytes"]:
+            raise CheckpointError(
+                f"checkpoint file {path} is truncated or corrupted: {size} bytes, expected {expected['bytes']}"
+            )
+        if _sha256(path) != expected["sha256"]:
+            raise CheckpointError(
+                f"checkpoint file {path} is corrupted: its SHA-256 differs from {MANIFEST}'s"
+            )
+    return manifest
+
+
+def find_checkpoint(path: str | Path, fallback: bool = False) -> Path:
+    """The checkpoint to resume from: ``path`` itself if it is a checkpoint folder, else the newest under
+    ``path/checkpoints`` (or ``path`` as a ``checkpoints`` folder). A bad newest checkpoint raises
+    :class:`CheckpointError` unless ``fallback``, which takes the newest good one (and says which it skipped)."""
+    path = Path(path)
+    if (path / MANIFEST).is_file():
+        validate(path)
+        return path
+    folder = path / CHECKPOINTS_DIR if (path / CHECKPOINTS_DIR).is_dir() else path
+    candidates = list_checkpoints(folder)
+    if not candidates:
+        raise CheckpointError(f"no checkpoints in {folder} (was the run started with --checkpoint-freq > 0?)")
+    errors = []
+    for candidate in reversed(candidates):
+        try:
+            validate(candidate)
+        except CheckpointError as error:
+            if not fallback:
+                older = "; pass --resume-fallback to resume from an older one" if len(candidates) > 1 else ""
+                raise CheckpointError(f"{error}{older}") from error
+            errors.append(str(error))
+            continue
+        for message in errors:
+            print(f"skipping a bad checkpoint: {message}")
+        return candidate
+    raise CheckpointError("no usable checkpoint: " + "; ".join(errors))
+
+
+def save_checkpoint(
+    model: BaseAlgorithm, folder: str | Path, callbacks: list[BaseCallback] = (), keep: int = 2
+) -> Path:
+    """Write the run's checkpoint at ``model.num_timesteps`` atomically; keep the newest ``keep``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    final = _step_dir(folder, model.num_timesteps)
+    partial = folder / f".{final.name}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir()
+    model.save(partial / "model.zip")
+    if getattr(model, "replay_buffer", None) is not None:
+        model.save_replay_buffer(partial / "replay_buffer.pkl")
+    state = {
+        "rng": run_state.rng_state(),
+        "env": run_state.env_snapshot(model.get_env()),
+        "callbacks": run_state.callbacks_state(list(callbacks)),
+    }
+    with open(partial / "run_state.pkl", "wb") as file:
+        pickle.dump(state, file, protocol=pickle.HIGHEST_PROTOCOL)
+    files = {}
+    for path in sorted(partial.iterdir()):
+        _fsync(path)
+        files[path.name] = {"bytes": path.stat().st_size, "sha256": _sha256(path)}
+    manifest = {
+        "format": FORMAT_VERSION,
+        "num_timesteps": model.num_timesteps,
+        "algorithm": type(model).__name__,
+        "env_restored_exactly": state["env"] is not None,
+        "files": files,
+    }
+    (partial / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    _fsync(partial / MANIFEST)
+    if final.exists():  # a checkpoint at this step from an earlier attempt of the run
+        shutil.rmtree(final)
+    os.rename(partial, final)
+    _fsync(folder)
+    for old in list_checkpoints(folder)[: -max(keep, 1)]:
+        shutil.rmtree(old)
+    return final
+
+
+def restore_checkpoint(
+    model: BaseAlgorithm, checkpoint: str | Path, callbacks: list[BaseCallback] = ()
+) -> dict:
+    """Load ``checkpoint`` into a freshly built ``model`` (same algorithm, hyperparameters and envs) and its
+    ``callbacks``; afterwards ``model.learn(total - model.num_timesteps, reset_num_timesteps=False)``
+    continues the run. Returns the manifest."""
+    checkpoint = Path(checkpoint)
+    manifest = validate(checkpoint)
+    if manifest["algorithm"] != type(model).__name__:
+        raise CheckpointError(
+            f"checkpoint {checkpoint} is of {manifest['algorithm']}, not {type(model).__name__}"
+        )
+    data, params, pytorch_variables = load_from_zip_file(checkpoint / "model.zip", device=model.device)
+    check_for_correct_spaces(model.get_env(), data["observation_space"], data["action_space"])
+    # as BaseAlgorithm.load: every saved attribute (counters, schedules' progress, RNG of the action space)
+    model.__dict__.update(data)
+    model.set_parameters(params, exact_match=True, device=model.device)
+    for name, variable in (pytorch_variables or {}).items():
+        if variable is not None:
+            _recursive_getattr(model, name).data.copy_(variable.data)
+    if (checkpoint / "replay_buffer.pkl").is_file():
+        model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+    with open(checkpoint / "run_state.pkl", "rb") as file:
+        state = pickle.load(file)
+    if state["env"] is not None:
+        run_state.restore_env(model.get_env(), state["env"])
+    else:  # the env restarts its episode: learn() resets it, the buffer closes the old one as truncated
+        model._last_obs = None
+    run_state.restore_callbacks(list(callbacks), state["callbacks"])
+    run_state.set_rng_state(state["rng"])
+    return manifest
+
+
+def _recursive_getattr(obj: Any, name: str) -> Any:
+    for part in name.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+class ResumableCheckpointCallback(BaseCallback):
+    """Checkpoint the run every ``save_freq`` agent steps into ``folder`` (see :func:`save_checkpoint`).
+
+    It saves at the start of a rollout, where the previous rollout's transitions are stored and its
+    gradient steps done, so a resumed ``learn()`` picks up exactly there. ``callbacks``: the run's other
+    callbacks, whose state goes into the checkpoint.
+    """
+
+    def __init__(
+        self,
+        save_freq: int,
+        folder: str | Path,
+        keep: int = 2,
+        callbacks: list[BaseCallback] | None = None,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose)
+        if save_freq < 1 or keep < 1:
+            raise ValueError(f"save_freq and keep must be >= 1, got {save_freq} and {keep}")
+        self.save_freq, self.folder, self.keep = save_freq, Path(folder), keep
+        self.run_callbacks = callbacks if callbacks is not None else []
+        self._last_saved: int | None = None
+
+    def _on_training_start(self) -> None:
+        self._last_saved = self.model.num_timesteps  # nothing to save before the first new step
+        for partial in self.folder.glob(".step_*.partial-*"):  # left by a crash mid-write
+            shutil.rmtree(partial, ignore_errors=True)
+
+    def _on_rollout_start(self) -> None:
+        step = self.model.num_timesteps
+        if step // self.save_freq > self._last_saved // self.save_freq:
+            path = save_checkpoint(self.model, self.folder, self.run_callbacks, self.keep)
+            self._last_saved = step
+            if self.verbose:
+                print(f"checkpoint: {path}")
+
+    def _on_step(self) -> bool:
+        return True
