@@ -12,7 +12,7 @@ $(STAMP): setup.cfg pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first, pinned: an unpinned torch would pull a multi-GB CUDA build
 	$(PY) -m pip install --quiet "torch==2.13.0"
-	$(PY) -m pip install --quiet -e ".[test,eval,dev]"
+	$(PY) -m pip install --quiet -e ".[test,eval,dev,sweep]"
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -16,6 +16,7 @@ from sb3_alix.evaluation.reference_dmc import (
     paper_average,
 )
 from sb3_alix.evaluation.report import Run, main
+from sb3_alix.sweep import MARKER
 
 
 def test_reference_tables_are_complete() -> None:
@@ -151,3 +152,54 @@ def test_report_paper_checkpoints_and_bad_envs(tmp_path: Path) -> None:
                 str(tmp_path),
             ]
         )
+
+
+def _write_sweep_run(
+    out: Path, algo: str, seed: int, final: float, marker: bool = True, ep_length: int = 50
+) -> None:
+    """A sweep run folder on ``pixel-reach``: returns rise linearly to ``final`` over 300 agent steps."""
+    folder = out / algo / "pixel-reach" / f"seed_{seed}"
+    zoo = folder / algo / "pixel-reach_1"
+    zoo.mkdir(parents=True)
+    steps = np.arange(100, 301, 100)
+    returns = np.repeat(final * steps[:, None] / steps[-1], 2, axis=1)
+    np.savez(
+        zoo / "evaluations.npz", timesteps=steps, results=returns, ep_lengths=np.full_like(returns, ep_length)
+    )
+    if marker:
+        (folder / MARKER).write_text("{}")
+
+
+def test_report_over_sweep_layout_on_fixture(tmp_path: Path) -> None:
+    logs = tmp_path / "sweep"
+    for seed in (0, 1):
+        _write_sweep_run(logs, "a", seed, 40.0)
+        _write_sweep_run(logs, "b", seed, 20.0, marker=seed == 0)
+    text = main(["--log-folder", str(logs), "--algos", "a", "b", "--envs", "pixel-reach",
+                 "--out", str(tmp_path / "r"), "--reps", "50"]).read_text()  # fmt: skip
+    assert text.startswith("# Evaluation report") and "(paper)" not in text
+    assert "frames = agent steps x 1 (action repeat)" in text
+    # default fixture checkpoints: 50% and 100% of the longest run (300 frames)
+    assert "### Fixture tasks, 150 frames" in text and "### Fixture tasks, 300 frames" in text
+    assert "| Task | random policy | scripted policy | a (ours) | b (ours) |" in text
+    assert "| pixel-reach | 11 ± 8 | 48 ± 2 | 40 ± 0 | 20 ± 0 |" in text
+    assert "Normalised score = return / 50" in text
+    stage2 = text.split("### Stage 2 (300 frames on fixture tasks)")[1]
+    assert "| a | 2 | 0.800 [0.800, 0.800] | 0.800 [0.800, 0.800] | 0.800 [0.800, 0.800] | 0.200" in stage2
+    assert "| b | 2 | 0.400 [0.400, 0.400]" in stage2
+    missing = text.split("## Missing / partial runs")[1]
+    assert "`b` / `pixel-reach` seed 1: no sweep completion marker" in missing
+
+
+def test_report_rejects_wrong_fixture_episodes_mixed_layouts_and_atari(tmp_path: Path) -> None:
+    args = ["--algos", "a", "--envs", "pixel-reach", "--out", str(tmp_path / "r"), "--reps", "20"]
+    _write_sweep_run(tmp_path / "long", "a", 0, 10.0, ep_length=100)
+    with pytest.raises(ValueError, match="assumes 50-step episodes"):
+        main(["--log-folder", str(tmp_path / "long"), *args])
+    mixed = tmp_path / "mixed"
+    _write_sweep_run(mixed, "a", 0, 10.0)
+    (mixed / "a" / "pixel-reach_1").mkdir()
+    with pytest.raises(ValueError, match="both rl-zoo3 run folders"):
+        main(["--log-folder", str(mixed), *args])
+    with pytest.raises(ValueError, match="pixel-reach, pixel-reach-discrete"):
+        main(["--log-folder", str(mixed), "--algos", "a", "--envs", "atari100k-pong", "--out", str(tmp_path)])

@@ -16,7 +16,8 @@ from rliable import library as rly
 from rliable import metrics
 from scipy import stats
 
-DMC_MAX_RETURN = 1000.0
+from sb3_alix.evaluation.score_ranges import DMC_MAX_RETURN
+
 AGGREGATE_METRICS: tuple[str, ...] = ("Median", "IQM", "Mean", "Optimality Gap")
 
 

@@ -1,21 +1,23 @@
-"""DMC evaluation report over rl-zoo3 log folders (tables in the paper's layout, rliable aggregates, plots).
+"""Evaluation report over rl-zoo3 or sweep log folders (tables in the paper's layout, rliable aggregates, plots).
 
 Usage::
 
     python -m sb3_alix.evaluation.report --log-folder logs --algos td3_alix drqv2 \\
         --envs dmc-cheetah-run dmc-walker-run --out report/
 
-Runs are read from ``<log-folder>/<algo>/<env>_<N>/evaluations.npz`` (rl-zoo3's ``EvalCallback``:
-``timesteps`` in agent steps, ``results`` of shape ``(n_evals, n_episodes)``). Checkpoints are in
-environment frames = agent steps x action repeat. A run's value at a checkpoint is the mean return of
-its last evaluation at or before the checkpoint; a run whose last evaluation lies before the checkpoint
-has no value there and is listed under "Missing / partial runs" instead of being averaged.
+Runs are read from rl-zoo3's ``<log-folder>/<algo>/<env>_<N>/evaluations.npz`` (run id ``N``) or from
+a sweep's ``<log-folder>/<algo>/<env>/seed_<S>/<algo>/<env>_<N>/evaluations.npz`` (run id = seed ``S``,
+:mod:`sb3_alix.sweep`); ``EvalCallback`` writes ``timesteps`` in agent steps and ``results`` of shape
+``(n_evals, n_episodes)``. Envs: ``dmc-*`` and the fixtures (normalisation:
+:mod:`sb3_alix.evaluation.score_ranges`). Checkpoints are in environment frames = agent steps x action
+repeat. A run's value at a checkpoint is the mean return of its last evaluation at or before the
+checkpoint; a run whose last evaluation lies before the checkpoint has no value there and is listed
+under "Missing / partial runs" instead of being averaged.
 """
 
 from __future__ import annotations
 
 import argparse
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +26,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sb3_alix.evaluation import aggregates
+from sb3_alix.evaluation import aggregates, score_ranges
 from sb3_alix.evaluation.reference_dmc import (
     ALGORITHMS,
     HARD_CHECKPOINTS,
@@ -33,10 +35,13 @@ from sb3_alix.evaluation.reference_dmc import (
     MEDIUM_TASKS,
     PAPER_DMC_RESULTS,
 )
+from sb3_alix.evaluation.score_ranges import FIXTURE_REFERENCES, REFERENCE_POLICIES, is_fixture
+from sb3_alix.sweep import MARKER, seed_folders, zoo_run_dirs
 
 matplotlib.use("Agg")
 
 DMC_ACTION_REPEAT = 2
+FIXTURE_ACTION_REPEAT = 1
 
 
 @dataclass(frozen=True)
@@ -62,21 +67,49 @@ def default_checkpoints(env: str) -> tuple[int, ...]:
     return HARD_CHECKPOINTS if env in HARD_TASKS else MEDIUM_CHECKPOINTS
 
 
+def fixture_checkpoints(env: str, runs: Sequence[Run]) -> tuple[int, int]:
+    """Fixtures have no paper budget: 50% and 100% of the longest run's last evaluation (frames)."""
+    last = max((int(run.frames[-1]) for run in runs if run.frames.size), default=0)
+    if last <= 0:
+        raise ValueError(f"no evaluations of {env} to take its default checkpoints from; pass --checkpoints")
+    return max(1, last // 2), last
+
+
 def task_group(env: str, custom: bool) -> str:
-    """Table block of ``env``: the paper's ``medium``/``hard`` split, or ``custom`` for user checkpoints."""
+    """Table block of ``env``: ``fixture``, else the paper's ``medium``/``hard`` split or ``custom``."""
+    if is_fixture(env):
+        return "fixture"
     if custom:
         return "custom"
     return "hard" if env in HARD_TASKS else "medium"
 
 
-def load_run(algo: str, env: str, run_id: int, path: Path, action_repeat: int) -> Run:
-    """Read one ``evaluations.npz``; raises ValueError naming the file when its arrays are malformed."""
+def action_repeat_of(env: str, override: int | None) -> int:
+    """``override`` if given, else 2 on DMC and 1 on the fixtures (one frame per step)."""
+    if override is not None:
+        return override
+    return FIXTURE_ACTION_REPEAT if is_fixture(env) else DMC_ACTION_REPEAT
+
+
+def load_run(
+    algo: str, env: str, run_id: int, path: Path, action_repeat: int, episode_length: int | None = None
+) -> Run:
+    """Read one ``evaluations.npz``; raises ValueError naming the file when its arrays are malformed.
+
+    ``episode_length``: every evaluation episode must have this length (when ``ep_lengths`` is stored).
+    """
     with np.load(path) as data:
         missing = {"timesteps", "results"} - set(data.files)
         if missing:
             raise ValueError(f"{path}: missing keys {sorted(missing)} (has {sorted(data.files)})")
         steps = np.asarray(data["timesteps"], dtype=np.int64).reshape(-1)
         results = np.asarray(data["results"], dtype=np.float64)
+        lengths = np.asarray(data["ep_lengths"]) if "ep_lengths" in data.files else None
+    if episode_length is not None and lengths is not None and np.any(lengths != episode_length):
+        raise ValueError(
+            f"{path}: evaluation episodes of {sorted(set(lengths.ravel().tolist()))} steps; the {env} score "
+            f"range assumes {episode_length}-step episodes (the default episode_length)"
+        )
     if results.ndim == 1:
         results = results[:, None]
     if results.ndim != 2 or results.shape[0] != steps.size:
@@ -86,28 +119,55 @@ def load_run(algo: str, env: str, run_id: int, path: Path, action_repeat: int) -
     return Run(algo, env, run_id, path, steps * action_repeat, results.mean(axis=1))
 
 
+def run_folders(log_folder: Path, algo: str, env: str) -> tuple[list[tuple[int, Path]], list[str]]:
+    """``(run id, rl-zoo3 run folder)`` of ``algo`` on ``env`` in either layout, and notes on odd folders."""
+    found = [(int(p.name.rsplit("_", 1)[1]), p) for p in zoo_run_dirs(log_folder, algo, env)]
+    seeds = seed_folders(log_folder, algo, env)
+    if found and seeds:
+        raise ValueError(
+            f"{log_folder / algo} holds both rl-zoo3 run folders {env}_<N> and sweep folders {env}/seed_<S>; "
+            "report them from separate log folders"
+        )
+    notes = []
+    for seed, folder in seeds.items():
+        inner = zoo_run_dirs(folder, algo, env)
+        if len(inner) != 1:
+            notes.append(
+                f"`{algo}` / `{env}` seed {seed}: {len(inner)} rl-zoo3 run folders in `{folder / algo}`, "
+                "expected one; skipped."
+            )
+            continue
+        if not (folder / MARKER).is_file():
+            notes.append(
+                f"`{algo}` / `{env}` seed {seed}: no sweep completion marker in `{folder}` (running or "
+                "failed); its evaluations so far are used."
+            )
+        found.append((seed, inner[0]))
+    return found, notes
+
+
 def load_runs(
-    log_folder: Path, algos: Sequence[str], envs: Sequence[str], action_repeat: int = DMC_ACTION_REPEAT
+    log_folder: Path, algos: Sequence[str], envs: Sequence[str], action_repeat: int | None = None
 ) -> tuple[dict[tuple[str, str], list[Run]], list[str]]:
-    """All runs per ``(algo, env)`` sorted by run id, and notes on run folders without evaluations."""
+    """All runs per ``(algo, env)`` sorted by run id, and notes on run folders without evaluations.
+
+    ``action_repeat``: for every env; by default per env (:func:`action_repeat_of`).
+    """
     runs: dict[tuple[str, str], list[Run]] = {}
     notes: list[str] = []
     for algo in algos:
         for env in envs:
-            pattern = re.compile(rf"^{re.escape(env)}_(\d+)$")
             found: list[Run] = []
-            folders = sorted((log_folder / algo).glob(f"{env}_*")) if (log_folder / algo).is_dir() else []
-            for folder in folders:
-                match = pattern.match(folder.name)
-                if match is None or not folder.is_dir():
-                    continue
+            folders, folder_notes = run_folders(log_folder, algo, env)
+            notes += folder_notes
+            length = score_ranges.FIXTURE_EPISODE_LENGTH if is_fixture(env) else None
+            for run_id, folder in folders:
                 npz = folder / "evaluations.npz"
                 if not npz.is_file():
-                    notes.append(
-                        f"`{algo}` / `{env}` run {match.group(1)}: no `evaluations.npz` in `{folder}`."
-                    )
+                    notes.append(f"`{algo}` / `{env}` run {run_id}: no `evaluations.npz` in `{folder}`.")
                     continue
-                found.append(load_run(algo, env, int(match.group(1)), npz, action_repeat))
+                repeat = action_repeat_of(env, action_repeat)
+                found.append(load_run(algo, env, run_id, npz, repeat, length))
             if not found:
                 notes.append(f"`{algo}` / `{env}`: no runs under `{log_folder / algo}`.")
             runs[(algo, env)] = sorted(found, key=lambda r: r.run_id)
@@ -137,10 +197,14 @@ class Report:
     ) -> None:
         self.runs, self.algos, self.envs = runs, list(algos), list(envs)
         self.custom = checkpoints is not None
-        self.checkpoints = {
-            env: tuple(sorted(checkpoints)) if checkpoints is not None else default_checkpoints(env)
-            for env in envs
-        }
+        self.checkpoints: dict[str, tuple[int, ...]] = {}
+        for env in envs:
+            if checkpoints is not None:
+                self.checkpoints[env] = tuple(sorted(checkpoints))
+            elif is_fixture(env):
+                self.checkpoints[env] = fixture_checkpoints(env, [r for a in algos for r in runs[(a, env)]])
+            else:
+                self.checkpoints[env] = default_checkpoints(env)
         self.n_stages = len(next(iter(self.checkpoints.values())))
         self.missing: list[str] = []
         max_seeds = max((len(r) for r in runs.values()), default=0)
@@ -170,25 +234,34 @@ class Report:
         return out
 
     def groups(self) -> dict[str, list[str]]:
-        """Table blocks (``medium``/``hard``/``custom``) with their envs, in command-line order."""
+        """Table blocks (``medium``/``hard``/``custom``/``fixture``) with their envs, in command-line order."""
         out: dict[str, list[str]] = {}
         for env in self.envs:
             out.setdefault(task_group(env, self.custom), []).append(env)
         return out
 
     def task_table(self, envs: list[str], checkpoint_index: int) -> list[str]:
-        """Markdown table: rows tasks, columns the paper's baselines then our algorithms, plus an average row."""
-        header = [f"{a} (paper)" for a in ALGORITHMS] + [f"{a} (ours)" for a in self.algos]
+        """Markdown table: rows tasks, columns the references then our algorithms, plus an average row.
+
+        References: the paper's baselines on DMC, the random and scripted policies on the fixtures.
+        """
+        fixture = is_fixture(envs[0])
+        refs = REFERENCE_POLICIES if fixture else ALGORITHMS
+        header = [f"{r} policy" if fixture else f"{r} (paper)" for r in refs]
+        header += [f"{a} (ours)" for a in self.algos]
         ckpts = {env: self.checkpoints[env][checkpoint_index] for env in envs}
         lines = ["| Task | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
-        paper_means: dict[str, list[float | None]] = {a: [] for a in ALGORITHMS}
+        ref_means: dict[str, list[float | None]] = {r: [] for r in refs}
         our_means: dict[str, list[float | None]] = {a: [] for a in self.algos}
         partial = {a: False for a in self.algos}
         for env in envs:
             cells = []
-            for algo in ALGORITHMS:
-                entry = PAPER_DMC_RESULTS[algo].get(env, {}).get(ckpts[env])
-                paper_means[algo].append(None if entry is None else entry[0])
+            for ref in refs:
+                if fixture:
+                    entry = FIXTURE_REFERENCES[env][ref]
+                else:
+                    entry = PAPER_DMC_RESULTS[ref].get(env, {}).get(ckpts[env])
+                ref_means[ref].append(None if entry is None else entry[0])
                 cells.append("—" if entry is None else f"{entry[0]:.0f} ± {entry[1]:.0f}")
             for algo in self.algos:
                 vals = list(self.values(algo, env, ckpts[env]).values())
@@ -200,9 +273,9 @@ class Report:
             lines.append(f"| {env} | " + " | ".join(cells) + " |")
         averages = [
             "n/a" if any(m is None for m in means) else f"{np.mean(means):.2f}"
-            for means in [*paper_means.values(), *our_means.values()]
+            for means in [*ref_means.values(), *our_means.values()]
         ]
-        marks = [""] * len(ALGORITHMS) + [" †" if partial[a] else "" for a in self.algos]
+        marks = [""] * len(refs) + [" †" if partial[a] else "" for a in self.algos]
         averages = [a + m if a != "n/a" else a for a, m in zip(averages, marks, strict=True)]
         lines.append("| **Average score** | " + " | ".join(averages) + " |")
         return lines
@@ -225,16 +298,31 @@ class Report:
                     f"`{algo}`: no run id complete on every task at stage {stage + 1}; not aggregated."
                 )
                 continue
-            scores[algo] = aggregates.normalise_dmc([[v[i] for v in per_env] for i in complete])
+            scores[algo] = np.array(
+                [
+                    [score_ranges.normalise(env, v[i]) for env, v in zip(self.envs, per_env, strict=True)]
+                    for i in complete
+                ]
+            )
             ids[algo] = complete
         return scores, ids, notes
 
+    def frames_label(self, envs: list[str], stage: int) -> str:
+        """``3M frames``, or per env (``150 frames on pixel-reach, 300 frames on ...``) when they differ."""
+        ckpts = [self.checkpoints[env][stage] for env in envs]
+        if len(set(ckpts)) == 1:
+            return f"{format_frames(ckpts[0])} frames"
+        return ", ".join(f"{format_frames(c)} frames on {env}" for env, c in zip(envs, ckpts, strict=True))
+
     def stage_label(self, stage: int) -> str:
-        """E.g. ``stage 2 (3M frames on medium tasks, 30M on hard)``."""
-        by_group: dict[str, int] = {}
-        for env in self.envs:
-            by_group.setdefault(task_group(env, self.custom), self.checkpoints[env][stage])
-        parts = [f"{format_frames(c)} frames on {g} tasks" for g, c in by_group.items()]
+        """E.g. ``stage 2 (3M frames on medium tasks, 30M frames on hard tasks)``."""
+        parts = []
+        for group, envs in self.groups().items():
+            ckpts = [self.checkpoints[env][stage] for env in envs]
+            if len(set(ckpts)) == 1:
+                parts.append(f"{format_frames(ckpts[0])} frames on {group} tasks")
+            else:
+                parts += [f"{format_frames(c)} frames on {env}" for env, c in zip(envs, ckpts, strict=True)]
         return f"stage {stage + 1} ({', '.join(parts)})"
 
     def paired(self, x: str, y: str, stage: int) -> tuple[np.ndarray, np.ndarray]:
@@ -328,15 +416,16 @@ def write_report(
     envs: Sequence[str],
     out: Path,
     checkpoints: Sequence[int] | None = None,
-    action_repeat: int = DMC_ACTION_REPEAT,
+    action_repeat: int | None = None,
     reps: int = 2000,
     seed: int = 0,
 ) -> Path:
-    """Write ``report.md`` and its PNG plots into ``out``; returns the path of ``report.md``."""
-    bad = [env for env in envs if not env.startswith("dmc-")]
-    if bad:
-        raise ValueError(f"the report normalises DMC returns (return / 1000) only; got non-DMC envs {bad}")
-    if action_repeat < 1:
+    """Write ``report.md`` and its PNG plots into ``out``; returns the path of ``report.md``.
+
+    ``action_repeat``: for every env; by default 2 on DMC and 1 on the fixtures.
+    """
+    score_ranges.check_supported(list(envs))
+    if action_repeat is not None and action_repeat < 1:
         raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
     if checkpoints is not None and (not checkpoints or min(checkpoints) <= 0):
         raise ValueError(f"checkpoints must be positive frame counts, got {list(checkpoints)}")
@@ -348,13 +437,28 @@ def write_report(
     runs, notes = load_runs(log_folder, algos, envs, action_repeat)
     report = Report(runs, algos, envs, checkpoints)
     missing = notes + report.missing
+    fixtures = [env for env in envs if is_fixture(env)]
+    repeats = sorted({action_repeat_of(env, action_repeat) for env in envs})
+    repeat_text = (
+        f"{repeats[0]} (action repeat)"
+        if len(repeats) == 1
+        else f"the action repeat ({DMC_ACTION_REPEAT} on DMC, {FIXTURE_ACTION_REPEAT} on the fixtures)"
+    )
+    paper_text = "; paper cells are table `tab:dmc_perf` (10 seeds). " if len(fixtures) < len(envs) else ". "
+    fixture_text = (
+        "Fixture tasks have no paper numbers: their reference columns are the returns of uniform random "
+        "actions and of the scripted greedy policy (200 episodes, default env kwargs), and without "
+        "`--checkpoints` their checkpoints are 50% and 100% of the longest run's last evaluation. "
+        if fixtures
+        else ""
+    )
 
     lines = [
-        "# DMC evaluation report",
+        "# Evaluation report" if fixtures else "# DMC evaluation report",
         "",
-        f"Runs from `{log_folder}`; frames = agent steps x {action_repeat} (action repeat). Our cells are mean ± "
+        f"Runs from `{log_folder}`; frames = agent steps x {repeat_text}. Our cells are mean ± "
         "std (numpy, ddof=0) over runs of each run's mean evaluation return at the last evaluation at or "
-        "before the checkpoint; paper cells are table `tab:dmc_perf` (10 seeds). † marks cells that use "
+        f"before the checkpoint{paper_text}{fixture_text}† marks cells that use "
         "fewer runs than were found (see *Missing / partial runs*); an average is `n/a` when a task has no "
         "value in that column.",
         "",
@@ -362,8 +466,8 @@ def write_report(
     ]
     for group, group_envs in report.groups().items():
         for stage in range(report.n_stages):
-            ckpt = report.checkpoints[group_envs[0]][stage]
-            lines += ["", f"### {group.capitalize()} tasks, {format_frames(ckpt)} frames", ""]
+            label = report.frames_label(group_envs, stage)
+            lines += ["", f"### {group.capitalize()} tasks, {label}", ""]
             lines += report.task_table(group_envs, stage)
 
     lines += [
@@ -381,8 +485,17 @@ def write_report(
             lines.append(f"| {algo} | {env} | {len(runs[(algo, env)])} | " + " | ".join(counts) + " |")
 
     lines += ["", "## Aggregate metrics (rliable)", ""]
+    dmc_max, fixture_max = score_ranges.DMC_MAX_RETURN, score_ranges.FIXTURE_EPISODE_LENGTH
+    if not fixtures:
+        normalisation = f"return / {dmc_max:g}"
+    elif len(fixtures) == len(envs):
+        normalisation = (
+            f"return / {fixture_max} (the fixtures' maximum return: {fixture_max} steps, rewards <= 1)"
+        )
+    else:
+        normalisation = f"return / maximum return ({dmc_max:g} on DMC, {fixture_max} on the fixtures)"
     lines.append(
-        f"Normalised score = return / 1000 over all {len(envs)} tasks; 95% stratified-bootstrap CIs "
+        f"Normalised score = {normalisation} over all {len(envs)} tasks; 95% stratified-bootstrap CIs "
         f"({reps} resamples). Only run ids with a value on every task enter a stage's aggregates."
     )
     for stage in range(report.n_stages):
@@ -446,7 +559,9 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser.add_argument("--envs", nargs="+", default=list(MEDIUM_TASKS + HARD_TASKS))
     parser.add_argument("--out", type=Path, default=Path("report"))
     parser.add_argument("--checkpoints", nargs="+", type=_frames, help="frames, e.g. 1e5 2e5 (all envs)")
-    parser.add_argument("--action-repeat", type=int, default=DMC_ACTION_REPEAT)
+    parser.add_argument(
+        "--action-repeat", type=int, help="for every env (default: 2 on DMC, 1 on the fixtures)"
+    )
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)

@@ -1,0 +1,186 @@
+"""The Ray sweep: grid, skip and retry logic with a stand-in train script, and a real sweep + report."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_alix import sweep
+from sb3_alix.evaluation import report
+
+needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs the sweep extra (Ray)")
+
+# Stand-in for train.py: writes rl-zoo3's run layout; ``--fail SEED:N`` fails the first N attempts of
+# that seed (attempts are counted in files under ``--counter``, outside the wiped run folders).
+FAKE_TRAIN = """
+import argparse, sys
+from pathlib import Path
+import numpy as np
+p = argparse.ArgumentParser()
+for flag in ("--algo", "--env", "--seed", "-f", "--counter"):
+    p.add_argument(flag)
+p.add_argument("--fail", nargs="*", default=[])
+a, _ = p.parse_known_args()
+fails = dict(item.split(":") for item in a.fail)
+counter = Path(a.counter) / f"{a.algo}_{a.env}_{a.seed}"
+attempt = int(counter.read_text()) + 1 if counter.exists() else 1
+counter.write_text(str(attempt))
+if attempt <= int(fails.get(a.seed, 0)):
+    sys.exit(f"boom: seed {a.seed} attempt {attempt}")
+run = Path(a.f) / a.algo / f"{a.env}_1"
+run.mkdir(parents=True)
+(run / f"{a.env}.zip").write_bytes(b"model")
+np.savez(run / "evaluations.npz", timesteps=[10, 20], results=[[1.0], [float(a.seed)]], ep_lengths=[[50], [50]])
+"""
+
+# test_train.py's cheap settings: 300 agent steps, 2 evaluations of 1 episode
+TINY = ["-n", "300", "-params", "learning_starts:100", "batch_size:8", "buffer_size:1000"]
+TINY += ["policy_kwargs:dict(hidden_dim=32)", "--eval-freq", "150", "--eval-episodes", "1"]
+
+
+@pytest.fixture
+def fake_train(tmp_path: Path) -> Path:
+    script = tmp_path / "fake_train.py"
+    script.write_text(FAKE_TRAIN)
+    (tmp_path / "counter").mkdir()
+    return script
+
+
+def _sweep_args(out: Path, algos: list[str], env: str, seeds: list[int]) -> list[str]:
+    return [
+        "--algos",
+        *algos,
+        "--envs",
+        env,
+        "--seeds",
+        *map(str, seeds),
+        "--out",
+        str(out),
+        "--num-cpus",
+        "2",
+    ]
+
+
+def test_grid_covers_every_algo_first_for_each_seed(tmp_path: Path) -> None:
+    specs = sweep.grid(["a", "b"], ["e"], [0, 1])
+    assert [(s.algo, s.seed) for s in specs] == [("a", 0), ("b", 0), ("a", 1), ("b", 1)]
+    assert specs[3].folder(tmp_path) == tmp_path / "b" / "e" / "seed_1"
+    assert str(specs[3]) == "b e seed 1"
+
+
+@pytest.mark.parametrize(
+    ("algos", "envs", "seeds", "extra", "match"),
+    [
+        (["td3_alx"], ["pixel-reach"], [0], [], "unknown algorithm 'td3_alx'.*td3_alix"),
+        (["der"], ["pixel-reac"], [0], [], "closest valid ids: pixel-reach"),
+        (["der"], ["pixel-reach"], [0, 0], [], "--seeds has duplicates"),
+        (["der"], ["pixel-reach"], [0], ["--address", "auto"], "--num-cpus sizes the local Ray runtime"),
+        (["der"], ["pixel-reach"], [0], ["--", "-f", "x"], r"remove \['-f'\] after --"),
+    ],
+)
+def test_bad_arguments_fail_before_ray_starts(
+    tmp_path: Path, capsys, algos, envs, seeds, extra, match
+) -> None:
+    argv = _sweep_args(tmp_path / "out", algos, envs[0], seeds) + extra
+    assert sweep.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sweep: error:") and re.search(match, err), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_ray_is_one_line(tmp_path: Path, capsys, monkeypatch, fake_train: Path) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` raise ImportError
+    argv = _sweep_args(tmp_path / "out", ["td3_alix"], "pixel-reach", [0])
+    assert sweep.main([*argv, "--train-script", str(fake_train)]) == 1
+    assert capsys.readouterr().err == sweep.RAY_MISSING + "\n"
+    assert 'pip install "sb3-alix[sweep]"' in sweep.RAY_MISSING
+
+
+def test_run_attempt_marks_only_a_run_with_its_final_model(tmp_path: Path, fake_train: Path) -> None:
+    out, spec = tmp_path / "out", sweep.RunSpec("td3_alix", "pixel-reach", 3)
+    args = ["--counter", str(tmp_path / "counter"), "--fail", "3:1"]
+    failed = sweep.run_attempt(spec, out, args, fake_train, 1)
+    assert failed.error == "exit code 1" and failed.stderr_tail == "boom: seed 3 attempt 1"
+    assert sweep.read_marker(spec, out) is None
+    stale = spec.folder(out) / "stale.txt"
+    stale.write_text("from attempt 1")
+    done = sweep.run_attempt(spec, out, args, fake_train, 2)
+    assert done.error == "" and done.final_eval == 3.0 and not stale.exists()  # a clean folder
+    marker = sweep.read_marker(spec, out)
+    assert marker["attempt"] == 2 and marker["train_args"] == args
+    assert marker["model"] == "td3_alix/pixel-reach_1/pixel-reach.zip"
+    (spec.folder(out) / marker["model"]).unlink()
+    assert sweep.read_marker(spec, out) is None  # a marker without its model does not count
+
+
+@needs_ray
+def test_retries_are_bounded_failures_listed_and_finished_runs_skipped(
+    tmp_path: Path, capsys, fake_train: Path
+) -> None:
+    out = tmp_path / "out"
+    argv = _sweep_args(out, ["td3_alix"], "pixel-reach", [0, 1]) + ["--train-script", str(fake_train)]
+    train_args = ["--", "--counter", str(tmp_path / "counter"), "--fail", "0:1", "1:3"]
+    # seed 0 fails once and succeeds on its retry; seed 1 fails all 1 + 2 attempts
+    assert sweep.main(argv + ["--max-retries", "2"] + train_args) == 1
+    text = capsys.readouterr().out
+    assert "td3_alix pixel-reach seed 0: attempt 1/3 failed (exit code 1)" in text
+    assert "td3_alix pixel-reach seed 0: done in" in text and "final eval 0.0" in text
+    assert "seed 1: FAILED after 3 attempt(s) (exit code 1)" in text
+    folder = out / "td3_alix" / "pixel-reach" / "seed_1"
+    assert f"FAILED td3_alix pixel-reach seed 1 (exit code 1); full logs: {folder}/train.log" in text
+    assert "    boom: seed 1 attempt 3" in text
+    assert (tmp_path / "counter" / "td3_alix_pixel-reach_1").read_text() == "3"
+
+    # re-launch: seed 0 is skipped, seed 1 (4th attempt) now succeeds
+    assert sweep.main(argv + train_args) == 0
+    text = capsys.readouterr().out
+    assert "skip td3_alix pixel-reach seed 0: finished earlier, final eval 0.0" in text
+    assert (
+        "2 runs: 1 finished earlier, 1 to run" in text and "[1/1] td3_alix pixel-reach seed 1: done" in text
+    )
+    assert (tmp_path / "counter" / "td3_alix_pixel-reach_0").read_text() == "2"
+
+    # finished runs made with other train.py arguments are refused, not mixed in
+    assert sweep.main(argv + ["--", "-n", "5"]) == 2
+    assert "used other train.py arguments" in capsys.readouterr().err
+
+
+@needs_ray
+def test_real_sweep_then_report_then_relaunch_skips_all(tmp_path: Path, capsys) -> None:
+    out, algos, seeds = tmp_path / "sweep", ["td3_alix", "td3_noaug"], [0, 1]
+    argv = _sweep_args(out, algos, "pixel-reach", seeds) + ["--", *TINY]
+    assert sweep.main(argv) == 0, capsys.readouterr()
+    text = capsys.readouterr().out
+    progress = [line.split(":")[0].split("] ") for line in text.splitlines() if line.startswith("[")]
+    assert [counter for counter, _ in progress] == ["[1/4", "[2/4", "[3/4", "[4/4"]
+    assert sorted(run for _, run in progress) == sorted(
+        f"{a} pixel-reach seed {s}" for a in algos for s in seeds
+    )
+    for algo in algos:
+        for seed in seeds:
+            zoo = out / algo / "pixel-reach" / f"seed_{seed}" / algo / "pixel-reach_1"
+            assert list(np.load(zoo / "evaluations.npz")["timesteps"]) == [150, 300]
+
+    md = report.main(
+        ["--log-folder", str(out), "--algos", *algos, "--envs", "pixel-reach", "--out", str(out / "report")]
+        + ["--reps", "100"]
+    ).read_text()
+    assert "### Fixture tasks, 150 frames" in md and "### Fixture tasks, 300 frames" in md
+    assert "| Task | random policy | scripted policy | td3_alix (ours) | td3_noaug (ours) |" in md
+    assert "| td3_alix | pixel-reach | 2 | 2 | 2 |" in md and "| td3_noaug | pixel-reach | 2 | 2 | 2 |" in md
+    assert "None: every run reaches every checkpoint." in md
+    for png in ["aggregates_stage1.png", "performance_profile_stage2.png", "learning_curves.png"]:
+        assert (out / "report" / png).stat().st_size > 0 and f"({png})" in md
+
+    assert sweep.main(argv) == 0
+    text = capsys.readouterr().out
+    assert sum(line.startswith("skip ") for line in text.splitlines()) == 4
+    assert "nothing to run: all 4 runs finished earlier" in text
+    marker = json.loads((out / "td3_noaug" / "pixel-reach" / "seed_1" / sweep.MARKER).read_text())
+    assert marker["attempt"] == 1 and marker["train_args"] == TINY
