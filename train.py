@@ -33,6 +33,7 @@ from sb3_alix.checkpoints import CheckpointError, find_checkpoint
 from sb3_alix.envs.atari import EVAL_KWARGS
 from sb3_alix.experiment import TRAIN_ARGS, ResumableExperimentManager, run_folder_of
 from sb3_alix.zoo import (
+    check_action_space,
     check_algo,
     check_env_id,
     check_hyperparameters,
@@ -111,6 +112,7 @@ def build_zoo_argv(argv: list[str]) -> tuple[list[str], argparse.Namespace]:
         return ["--help"], args
     algo_cls = check_algo(args.algo)
     check_env_id(args.env)
+    check_action_space(algo_cls, args.env)
     if args.checkpoint_freq < 0 or args.keep_checkpoints < 1:
         raise ValueError(
             f"--checkpoint-freq must be >= 0 and --keep-checkpoints >= 1, got {args.checkpoint_freq} and "

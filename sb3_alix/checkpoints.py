@@ -169,11 +169,12 @@ def save_checkpoint(
 
 
 def restore_checkpoint(
-    model: BaseAlgorithm, checkpoint: str | Path, callbacks: list[BaseCallback] = ()
+    model: BaseAlgorithm, checkpoint: str | Path, callbacks: list[BaseCallback] | None = None
 ) -> dict:
-    """Load ``checkpoint`` into a freshly built ``model`` (same algorithm, hyperparameters and envs) and its
-    ``callbacks``; afterwards ``model.learn(total - model.num_timesteps, reset_num_timesteps=False)``
-    continues the run. Returns the manifest."""
+    """Load ``checkpoint`` into a freshly built ``model`` (same algorithm, hyperparameters and envs) and
+    its ``callbacks`` (the list given to :func:`save_checkpoint`; ``None``: leave callbacks alone); then
+    ``model.learn(total - model.num_timesteps, reset_num_timesteps=False)`` continues the run.
+    Returns the manifest."""
     checkpoint = Path(checkpoint)
     manifest = validate(checkpoint)
     if manifest["algorithm"] != type(model).__name__:
@@ -196,7 +197,8 @@ def restore_checkpoint(
         run_state.restore_env(model.get_env(), state["env"])
     else:  # the env restarts its episode: learn() resets it, the buffer closes the old one as truncated
         model._last_obs = None
-    run_state.restore_callbacks(list(callbacks), state["callbacks"])
+    if callbacks is not None:
+        run_state.restore_callbacks(list(callbacks), state["callbacks"])
     run_state.set_rng_state(state["rng"])
     return manifest
 

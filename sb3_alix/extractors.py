@@ -10,6 +10,7 @@ Drop it into any SB3 policy::
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 import torch as th
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
@@ -99,6 +100,8 @@ class ALIXCnn(BaseFeaturesExtractor):
         conv_dim = 32 * out_h * out_w
         super().__init__(observation_space, features_dim if projection else conv_dim)
         self.arch, self.regularizer, self.preset = arch, regularizer, preset
+        # uint8 pixels can't be NaN/Inf; float images are checked where they enter the network
+        self.check_finite = observation_space.dtype != np.uint8
 
         self.adaptive_shift: AdaptiveShift | None = None
         if regularizer == "alix":
@@ -140,6 +143,9 @@ class ALIXCnn(BaseFeaturesExtractor):
 
     def feature_maps(self, observations: th.Tensor) -> th.Tensor:
         """The final (regularised) conv map ``(B, 32, h, w)`` of SB3-preprocessed observations."""
+        if self.check_finite and not th.isfinite(observations).all():
+            bad = (~th.isfinite(observations)).flatten(1).any(1).nonzero().flatten().tolist()
+            raise ValueError(f"non-finite values (NaN/Inf) in the observations of batch rows {bad[:10]}")
         return self.convs(observations - 0.5)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:

@@ -7,28 +7,40 @@ lists, Monitor episode records). The model's own counters, schedule position and
 travel in its ``.zip`` (see :mod:`sb3_alix.checkpoints`).
 
 Envs: a gymnasium env takes part when its innermost env implements ``snapshot() -> dict`` and
-``restore(dict)`` (our ``dmc-*`` suite and fixture envs do; ``snapshot()`` may return ``None``) and every wrapper above it is in
-:data:`WRAPPER_STATE`. For any other env (e.g. ``atari100k-*``) :func:`env_snapshot` returns ``None``:
-the resumed run resets the env and the replay buffer closes the interrupted episode as truncated.
+``restore(dict)`` (our ``dmc-*`` suite and fixture envs; ``snapshot()`` may return ``None``) or is in
+:data:`ENV_SNAPSHOTS` (ALE's ``AtariEnv``, so ``atari100k-*`` too), and every wrapper above it is in
+:data:`WRAPPER_STATE`. For any other env (e.g. ``dmc-reach-duplo``) :func:`env_snapshot` returns
+``None``: the resumed run resets the env and the replay buffer closes the interrupted episode as
+truncated.
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import random
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+from ale_py.env import AtariEnv
+from gymnasium.wrappers import (
+    AtariPreprocessing,
+    FrameStackObservation,
+    OrderEnforcing,
+    PassiveEnvChecker,
+    TimeLimit,
+)
+from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeEnv
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecTransposeImage
 
-# the attributes that make up each stateless-apart-from-counters wrapper's state
+# the attributes that hold each wrapper's episode state
 WRAPPER_STATE: dict[type, tuple[str, ...]] = {
     Monitor: ("rewards", "needs_reset", "episode_returns", "episode_lengths", "episode_times", "total_steps"),
     TimeLimit: ("_elapsed_steps",),
@@ -40,7 +52,35 @@ WRAPPER_STATE: dict[type, tuple[str, ...]] = {
         "checked_data_reuse",
         "_previous_data",
     ),
+    FrameStackObservation: ("obs_queue",),
+    AtariPreprocessing: ("lives", "game_over", "obs_buffer"),
+    EpisodicLifeEnv: ("lives", "was_real_done"),
+    ClipRewardEnv: (),
 }
+
+
+def _atari_snapshot(env: AtariEnv) -> dict[str, Any]:
+    """The emulator (with ALE's RNG, so sticky actions repeat) and the env's no-op RNG."""
+    return {"ale": env.ale.cloneState(include_rng=True), "np_random": env.np_random.bit_generator.state}
+
+
+def _atari_restore(env: AtariEnv, state: dict[str, Any]) -> None:
+    env.ale.restoreState(state["ale"])
+    env.np_random.bit_generator.state = state["np_random"]
+
+
+# snapshot/restore for envs that don't implement them (ours do, as methods)
+ENV_SNAPSHOTS: dict[type, tuple[Callable[[Any], Any], Callable[[Any, Any], None]]] = {
+    AtariEnv: (_atari_snapshot, _atari_restore)
+}
+
+
+def _inner_snapshot_fns(env: gym.Env) -> tuple[Callable, Callable] | None:
+    if callable(getattr(env, "snapshot", None)) and callable(getattr(env, "restore", None)):
+        return type(env).snapshot, type(env).restore
+    return ENV_SNAPSHOTS.get(type(env))
+
+
 # VecEnv wrappers that hold no state of their own
 STATELESS_VEC_WRAPPERS: tuple[type, ...] = (VecTransposeImage,)
 # what EvalCallback keeps between evaluations (its schedule runs on n_calls)
@@ -87,8 +127,8 @@ def _layers(env: gym.Env) -> list[gym.Env]:
 
 def _env_snapshot(env: gym.Env) -> list[Any] | None:
     layers = _layers(env)
-    inner = layers[-1]
-    if not (callable(getattr(inner, "snapshot", None)) and callable(getattr(inner, "restore", None))):
+    fns = _inner_snapshot_fns(layers[-1])
+    if fns is None:
         return None
     states: list[Any] = []
     for layer in layers[:-1]:
@@ -102,7 +142,7 @@ def _env_snapshot(env: gym.Env) -> list[Any] | None:
                 layer.results_writer.file_handler.flush()
                 state["csv"] = Path(layer.results_writer.file_handler.name).read_text()
         states.append(state)
-    inner_state = inner.snapshot()
+    inner_state = fns[0](layers[-1])
     if inner_state is None:
         return None
     states.append(inner_state)
@@ -110,7 +150,7 @@ def _env_snapshot(env: gym.Env) -> list[Any] | None:
 
 
 def _copy(value: Any) -> Any:
-    return list(value) if isinstance(value, list) else value
+    return copy.deepcopy(value)
 
 
 def env_snapshot(vec_env: VecEnv) -> dict[str, Any] | None:
@@ -150,7 +190,7 @@ def restore_env(vec_env: VecEnv, snapshot: dict[str, Any]) -> None:
                     _rewrite_monitor_file(layer, csv_text)
             for key, value in state.items():
                 setattr(layer, key, _copy(value))
-        layers[-1].restore(states[-1])
+        _inner_snapshot_fns(layers[-1])[1](layers[-1], states[-1])
     for key, value in snapshot["buf_obs"].items():
         dummy.buf_obs[key][:] = value
     dummy._seeds, dummy._options = list(snapshot["seeds"]), list(snapshot["options"])

@@ -13,11 +13,14 @@ Each run is one ``train.py`` subprocess inside a Ray task that holds ``--cpus-pe
         <algo>/<env>_1/           rl-zoo3's run: evaluations.npz, <env>.zip, config.yml, ...
         tensorboard/
 
-Every attempt starts from an empty run folder. After an attempt exits 0 with its final model
+An attempt starts from an empty run folder, unless an earlier attempt (or an interrupted sweep) left
+train.py checkpoints (``-- --checkpoint-freq N``) made with the same arguments: then it continues
+that run with ``train.py --resume``. After an attempt exits 0 with its final model
 ``<env>.zip`` in place, the sweep writes ``sweep_complete.json`` (train.py arguments, attempt,
 seconds, final evaluation); a re-launch skips runs whose marker and model exist. A failed attempt is
-retried (from a clean folder again) up to ``--max-retries`` times; runs that still fail are listed at
-the end with the tail of their stderr. The exit status is 1 if any run failed.
+retried (resumed from its checkpoints if it has any, else from a clean folder) up to
+``--max-retries`` times; runs that still fail are listed at the end with the tail of their stderr.
+The exit status is 1 if any run failed.
 """
 
 from __future__ import annotations
@@ -37,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_alix.checkpoints import CheckpointError, find_checkpoint
+from sb3_alix.experiment import TRAIN_ARGS
 from sb3_alix.zoo import check_algo, check_env_id
 
 TRAIN_SCRIPT = Path(__file__).resolve().parent.parent / "train.py"
@@ -125,19 +130,53 @@ def read_marker(spec: RunSpec, out: Path) -> dict | None:
     return marker if isinstance(model, str) and (folder / model).is_file() else None
 
 
+def train_py_args(spec: RunSpec, out: Path, train_args: list[str]) -> list[str]:
+    """The arguments of the run's ``train.py`` (besides ``--no-progress``)."""
+    folder = str(spec.folder(out))
+    return ["--algo", spec.algo, "--env", spec.env, "--seed", str(spec.seed), "-f", folder, *train_args]
+
+
+def resumable_run(spec: RunSpec, out: Path, train_args: list[str]) -> Path | None:
+    """The rl-zoo3 run folder an earlier attempt left with a usable checkpoint and the same train.py
+    arguments (``train.py --resume`` continues it), else None."""
+    zoo_dirs = zoo_run_dirs(spec.folder(out), spec.algo, spec.env)
+    if len(zoo_dirs) != 1:
+        return None
+    try:
+        saved = json.loads((zoo_dirs[0] / TRAIN_ARGS).read_text())["argv"]
+        find_checkpoint(zoo_dirs[0], fallback=True)
+    except (OSError, ValueError, KeyError, CheckpointError):
+        return None
+    return zoo_dirs[0] if saved == train_py_args(spec, out, train_args) else None
+
+
 def _tail(text: str) -> str:
     return "\n".join(text.splitlines()[-STDERR_TAIL_LINES:])
 
 
 def run_attempt(spec: RunSpec, out: Path, train_args: list[str], train_script: Path, number: int) -> Attempt:
-    """Run ``train.py`` for ``spec`` in an emptied run folder; write the marker if it succeeds."""
+    """Run ``train.py`` for ``spec`` (resuming an earlier attempt's checkpoints, else in an emptied run
+    folder); write the marker if it succeeds."""
     folder = spec.folder(out)
-    shutil.rmtree(folder, ignore_errors=True)
-    folder.mkdir(parents=True)
-    cmd = [sys.executable, str(train_script), "--algo", spec.algo, "--env", spec.env]
-    cmd += ["--seed", str(spec.seed), "-f", str(folder), "--no-progress", *train_args]
+    args = train_py_args(spec, out, train_args)
+    resume_from = resumable_run(spec, out, train_args)
+    if resume_from is None:
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir(parents=True)
+        cmd = [sys.executable, str(train_script), *args, "--no-progress"]
+    else:
+        print(f"{spec}: resuming {resume_from} from its last good checkpoint")
+        cmd = [
+            sys.executable,
+            str(train_script),
+            "--resume",
+            str(resume_from),
+            "--resume-fallback",
+            "--no-progress",
+        ]
+    mode = "w" if resume_from is None else "a"
     start = time.monotonic()
-    with open(folder / "train.log", "w") as stdout, open(folder / "train.err", "w") as stderr:
+    with open(folder / "train.log", mode) as stdout, open(folder / "train.err", mode) as stderr:
         returncode = subprocess.run(cmd, stdout=stdout, stderr=stderr, cwd=folder).returncode
     seconds = time.monotonic() - start
     zoo_dirs = zoo_run_dirs(folder, spec.algo, spec.env)

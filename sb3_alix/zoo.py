@@ -1,5 +1,5 @@
 """rl-zoo3 integration: our algorithm keys, their Optuna samplers, and checks that run before
-any environment or model is built (bad algo key, env id or hyperparameter -> a clear error).
+any model is built (bad algo key, env id, action space or hyperparameter -> a clear error).
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import inspect
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 
@@ -93,6 +94,22 @@ def check_algo(algo: str) -> type[BaseAlgorithm]:
     close = difflib.get_close_matches(algo, ALGORITHMS, n=3)
     hint = f" Did you mean {', '.join(close)}?" if close else ""
     raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGORITHMS)}.{hint}")
+
+
+def check_action_space(algo_cls: type[BaseAlgorithm], env_id: str) -> None:
+    """The env's action space must be one the algorithm handles (checked before anything is trained)."""
+    needed = getattr(algo_cls, "action_space_type", None)
+    if needed is None:
+        return
+    env = gym.make(env_id)
+    space = env.action_space
+    env.close()
+    if not isinstance(space, needed):
+        fits = [key for key, cls in ALGORITHMS.items() if isinstance(space, cls.action_space_type)]
+        raise ValueError(
+            f"{algo_cls.__name__} needs a {needed.__name__} action space but {env_id} has {space}; "
+            f"algorithms for it: {', '.join(fits) or 'none here'}"
+        )
 
 
 def config_for(config_file: Path, env_id: str) -> dict[str, Any]:

@@ -81,6 +81,15 @@ def test_bad_observation_space_is_rejected(space, match):
         ALIXCnn(space)
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_float_images_are_caught_where_they_enter(bad):
+    encoder = ALIXCnn(gym.spaces.Box(0, 1, (9, 84, 84), np.float32), normalized_image=True)
+    observations = th.rand(4, 9, 84, 84)
+    observations[2, 0, 5, 5] = bad
+    with pytest.raises(ValueError, match=r"non-finite values .* batch rows \[2\]"):
+        encoder(observations)
+
+
 def test_bad_options_are_rejected():
     with pytest.raises(ValueError, match="valid"):
         ALIXCnn(IMAGE, regularizer="cutout")

@@ -119,6 +119,22 @@ def test_run_attempt_marks_only_a_run_with_its_final_model(tmp_path: Path, fake_
     assert sweep.read_marker(spec, out) is None  # a marker without its model does not count
 
 
+def test_an_attempt_that_left_checkpoints_is_resumed(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    out, spec = tmp_path / "out", sweep.RunSpec("td3_alix", "pixel-reach", 0)
+    args = [*TINY, "--checkpoint-freq", "100"]
+    assert sweep.run_attempt(spec, out, args, sweep.TRAIN_SCRIPT, 1).error == ""
+    zoo_dir = spec.folder(out) / "td3_alix" / "pixel-reach_1"
+    (zoo_dir / "pixel-reach.zip").unlink()  # as if it had crashed after its last checkpoint
+    (spec.folder(out) / sweep.MARKER).unlink()
+    assert sweep.resumable_run(spec, out, args) == zoo_dir
+    assert sweep.resumable_run(spec, out, [*args, "--eval-episodes", "2"]) is None
+    done = sweep.run_attempt(spec, out, args, sweep.TRAIN_SCRIPT, 2)
+    assert done.error == "", done.stderr_tail
+    assert "at step 200 of 300" in (spec.folder(out) / "train.log").read_text()
+    assert list(np.load(zoo_dir / "evaluations.npz")["timesteps"]) == [150, 300]
+
+
 @needs_ray
 def test_retries_are_bounded_failures_listed_and_finished_runs_skipped(
     tmp_path: Path, capsys, fake_train: Path

@@ -49,6 +49,9 @@ def test_per_task_overrides():
         (["-params", "batchsize:64"], "unknown hyperparameter 'batchsize'.*batch_size"),
         (["-params", "std_schedule:'linear(1,2)'"], "schedule 'linear\\(1,2\\)'"),
         (["-conf", "missing.yml"], "missing.yml does not exist"),
+        (["--env", "pixel-reach-discrete"], "TD3ALIX needs a Box action space.*Discrete.*dqn_alix, der"),
+        (["--algo", "der", "--env", "pixel-reach"], "DER needs a Discrete action space.*td3_alix"),
+        (["--checkpoint-freq", "-5"], "--checkpoint-freq must be >= 0"),
     ],
 )
 def test_bad_input_fails_before_anything_is_built(argv, match):

@@ -66,6 +66,7 @@ class DQNALIX(OffPolicyAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
     policy: DQNALIXPolicy
     default_regularizer: ClassVar[str] = "alix"
+    action_space_type: ClassVar[type[spaces.Space]] = spaces.Discrete
 
     def __init__(
         self,
@@ -136,7 +137,7 @@ class DQNALIX(OffPolicyAlgorithm):
             seed=seed,
             sde_support=False,
             support_multi_env=True,
-            supported_action_spaces=(spaces.Discrete,),
+            supported_action_spaces=(self.action_space_type,),
         )
         self.adam_eps = adam_eps
         self.target_update_interval = target_update_interval

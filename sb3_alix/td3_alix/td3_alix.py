@@ -58,6 +58,7 @@ class TD3ALIX(OffPolicyAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
     policy: TD3ALIXPolicy
     default_regularizer: ClassVar[str] = "alix"
+    action_space_type: ClassVar[type[spaces.Space]] = spaces.Box
 
     def __init__(
         self,
@@ -111,7 +112,7 @@ class TD3ALIX(OffPolicyAlgorithm):
             seed=seed,
             sde_support=False,
             support_multi_env=True,
-            supported_action_spaces=(spaces.Box,),
+            supported_action_spaces=(self.action_space_type,),
         )
         self.obs_frame_stack = obs_frame_stack
         self.std_schedule = std_schedule
