@@ -71,6 +71,14 @@ def _pre_parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     return parser.parse_known_args(argv)
 
 
+OUR_OPTIONS = """sb3-alix options (rl-zoo3's follow):
+  --demo                   reduced-scale run (minutes on a CPU)
+  --checkpoint-freq N      resumable checkpoint every N agent steps (default 100000; 0: none)
+  --keep-checkpoints K     keep the newest K checkpoints (default 2)
+  --resume PATH            continue the run in PATH (a run or checkpoint folder) with its own arguments
+  --resume-fallback        with --resume: skip damaged checkpoints, take the newest good one
+  --no-progress            no progress bar
+"""
 RESUME_ALLOWED = {"--resume", "--resume-fallback", "--no-progress"}
 
 
@@ -109,6 +117,7 @@ def build_zoo_argv(argv: list[str]) -> tuple[list[str], argparse.Namespace]:
     """Validate our arguments and return the argv for ``rl_zoo3.train.train``."""
     args, rest = _pre_parse(argv)
     if "-h" in rest or "--help" in rest:
+        print(OUR_OPTIONS)
         return ["--help"], args
     algo_cls = check_algo(args.algo)
     check_env_id(args.env)

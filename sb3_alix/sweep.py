@@ -317,7 +317,7 @@ def _execute(
             if attempt.error and number <= args.max_retries:
                 print(
                     f"{spec}: attempt {number}/{args.max_retries + 1} failed ({attempt.error}) after "
-                    f"{attempt.seconds:.0f} s; retrying from a clean run folder",
+                    f"{attempt.seconds:.0f} s; retrying",
                     flush=True,
                 )
                 pending[submit(spec, number + 1)] = (spec, number + 1)

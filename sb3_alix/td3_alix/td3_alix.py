@@ -137,12 +137,13 @@ class TD3ALIX(OffPolicyAlgorithm):
         self.critic_target = self.policy.critic_target
 
     def _sample_action(self, learning_starts: int, action_noise=None, n_envs: int = 1):
-        # from the step counter, not from the last _on_step, so a resumed run draws the same actions
+        # from the step counter: a resumed run (its policy just built) draws the same first action
         self.policy.exploration_std = self._std_at(self.num_timesteps)
         return super()._sample_action(learning_starts, action_noise, n_envs)
 
     def _on_step(self) -> None:
-        self.logger.record("rollout/exploration_std", self._std_at(self.num_timesteps))
+        self.policy.exploration_std = self._std_at(self.num_timesteps)
+        self.logger.record("rollout/exploration_std", self.policy.exploration_std)
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
