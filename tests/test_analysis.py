@@ -1,0 +1,242 @@
+"""The offline self-overfitting experiment (paper section 3.2, Table 2): data, SARSA, outputs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_alix.analysis.agents import AGENTS, AgentData, AgentSpec, OfflineAgent
+from sb3_alix.analysis.dataset import (
+    DataSettings,
+    OfflineDataset,
+    load_or_collect,
+    nstep_rewards,
+    nstep_windows,
+)
+from sb3_alix.analysis.offline import OfflineConfig, config_from_args, main, parse_args, run_experiment
+from sb3_alix.analysis.report import main as report_main
+
+# 0.2 s episodes = 10 agent steps: 35 transitions are 3 completed episodes and a cut one
+TINY = DataSettings(transitions=35, image_size=24, fast_render=True, episode_seconds=0.2, seed=3)
+GAMMA = 0.9
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> tuple[OfflineDataset, Path]:
+    cache = tmp_path_factory.mktemp("cache")
+    data, _, cached = load_or_collect(TINY, cache)
+    assert not cached
+    return data, cache
+
+
+def test_collected_data_has_pixels_states_and_the_envs_stacks(tiny):
+    data, _ = tiny
+    n = TINY.transitions
+    assert data.observations(np.arange(n)).shape == (n, 9, 24, 24)
+    assert data.observations(np.arange(n), next_obs=True).dtype == np.uint8
+    assert data.states.shape == data.next_states.shape == (n, 17)  # cheetah: 8 positions + 9 velocities
+    assert data.actions.shape == data.next_actions.shape == (n, 6)
+    assert np.abs(data.actions).max() <= 1.0
+    assert np.flatnonzero(data.truncated).tolist() == [9, 19, 29] and not data.terminated.any()
+    inside = ~data.episode_ends[:-1]  # a' is the data's next action within an episode
+    np.testing.assert_array_equal(data.next_actions[:-1][inside], data.actions[1:][inside])
+    np.testing.assert_array_equal(data.states[1:][inside], data.next_states[:-1][inside])
+
+    # replaying the actions gives exactly the stored pixel stacks and states
+    env = TINY.make_env()
+    obs, info = env.reset(seed=TINY.seed * 100_003)
+    for t in range(12):  # across the first episode's end
+        if t == 10:
+            obs, info = env.reset(seed=TINY.seed * 100_003 + 1)
+        np.testing.assert_array_equal(data.observations(np.array([t]))[0], obs)
+        np.testing.assert_array_equal(data.states[t], info["state"])
+        obs, reward, _, _, info = env.step(data.actions[t])
+        np.testing.assert_array_equal(data.observations(np.array([t]), next_obs=True)[0], obs)
+        assert data.rewards[t] == pytest.approx(reward)
+    env.close()
+
+
+def test_cache_skips_collection_and_is_keyed_by_the_settings(tiny):
+    data, cache = tiny
+    again, path, cached = load_or_collect(TINY, cache)
+    assert cached and path.parent == cache
+    np.testing.assert_array_equal(again.frames, data.frames)
+    np.testing.assert_array_equal(again.next_actions, data.next_actions)
+    assert DataSettings(transitions=35, image_size=32).key() != TINY.key()
+
+
+def test_mc_returns_match_a_hand_computation(tiny):
+    data, _ = tiny
+    returns, valid = data.mc_returns(GAMMA)
+    assert valid.tolist() == [True] * 30 + [False] * 5  # the cut last episode has none
+    for t in range(30):
+        end = (t // 10) * 10 + 9
+        expected = sum(GAMMA ** (k - t) * float(data.rewards[k]) for k in range(t, end + 1))
+        assert returns[t] == pytest.approx(expected, rel=1e-6, abs=1e-9)
+    np.testing.assert_allclose(data.episode_returns(), [data.rewards[i : i + 10].sum() for i in (0, 10, 20)])
+
+
+def test_nstep_windows_stop_at_episode_ends():
+    ends = np.array([False, False, True, False, False, False])  # an episode of 3, then a cut one
+    assert nstep_windows(ends, 1).tolist() == [0, 1, 2, 3, 4, 5]
+    assert nstep_windows(ends, 2).tolist() == [1, 2, 2, 4, 5, 5]
+    last = nstep_windows(ends, 10)
+    assert last.tolist() == [2, 2, 2, 5, 5, 5]
+    sums, discounts = nstep_rewards(np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]), last, 0.5)
+    np.testing.assert_allclose(sums, [1 + 1 + 0.75, 2 + 1.5, 3, 4 + 2.5 + 1.5, 5 + 3, 6])
+    np.testing.assert_allclose(discounts, [0.125, 0.25, 0.5, 0.125, 0.25, 0.5])
+
+
+def _hand_made_states_dataset() -> OfflineDataset:
+    """Four transitions of 2-d states in one episode that ends by a time limit."""
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(5, 2)).astype(np.float32)
+    actions = rng.uniform(-1, 1, size=(5, 1)).astype(np.float32)
+    return OfflineDataset(
+        frames=np.zeros((0, 3, 1, 1), np.uint8),
+        obs_frames=np.zeros((4, 3), np.int64),
+        next_obs_frames=np.zeros((4, 3), np.int64),
+        states=states[:4],
+        next_states=states[1:],
+        actions=actions[:4],
+        next_actions=actions[1:],  # the last one: the policy's draw at the final state
+        rewards=np.array([0.0, 1.0, 0.0, 2.0], np.float32),
+        terminated=np.zeros(4, bool),
+        truncated=np.array([False, False, False, True]),
+    )
+
+
+def test_sarsa_target_bootstraps_with_the_data_next_action():
+    data = _hand_made_states_dataset()
+    spec = AgentSpec("states", inputs="state", n_step=2)
+    agent_data = AgentData(data, spec, GAMMA, "cpu")
+    th.manual_seed(0)
+    agent = OfflineAgent(spec, (2,), 1, hidden_dim=16)
+    th.nn.init.normal_(agent.critic_target.q1[-1].weight)  # Q' depends clearly on the action
+    batch = agent_data.batch(np.arange(4))
+    target = agent.td_target(batch).squeeze(1)
+
+    last = [1, 2, 3, 3]  # 2-step windows; the last one stops at the episode's end
+    for t, m in zip(range(4), (2, 2, 2, 1), strict=True):
+        s_next = th.as_tensor(data.next_states[last[t]])[None]
+        a_next = th.as_tensor(data.next_actions[last[t]])[None]
+        q_next = th.min(*agent.critic_target(s_next, a_next)).item()
+        reward = sum(GAMMA**i * data.rewards[t + i] for i in range(m))
+        assert target[t].item() == pytest.approx(reward + GAMMA**m * q_next, rel=1e-5)
+    # another next action gives another target: the target reads a' from the data
+    data.next_actions[:] = -data.next_actions
+    other = agent.td_target(AgentData(data, spec, GAMMA, "cpu").batch(np.arange(4))).squeeze(1)
+    assert not th.allclose(other, target)
+
+
+def test_pixel_agents_start_identical_and_frozen_encoders_stay_fixed(tiny):
+    data, _ = tiny
+    nets = {}
+    for name in ("non_augmented", "alix", "frozen_random"):
+        th.manual_seed(7)
+        nets[name] = OfflineAgent(AGENTS[name], (9, 24, 24), 6, hidden_dim=32)
+    for name in ("alix", "frozen_random"):
+        for a, b in zip(nets["non_augmented"].parameters(), nets[name].parameters(), strict=True):
+            assert th.equal(a, b)
+    frozen, agent_data = nets["frozen_random"], AgentData(data, AGENTS["frozen_random"], GAMMA, "cpu")
+    before = [p.clone() for p in frozen.encoder.parameters()]
+    head = frozen.critic.q1[0].weight.clone()
+    frozen.train(True)
+    frozen.evaluation_step(agent_data.batch(np.arange(16)))
+    assert all(th.equal(b, p) for b, p in zip(before, frozen.encoder.parameters(), strict=True))
+    assert not th.equal(head, frozen.critic.q1[0].weight)
+
+    th.manual_seed(8)
+    pretrained = OfflineAgent(
+        AGENTS["frozen_pretrained"], (9, 24, 24), 6, hidden_dim=32, pretrained_encoder=nets["alix"].encoder
+    )
+    copied = [m.weight for m in pretrained.encoder.convs if isinstance(m, th.nn.Conv2d)]
+    source = [m.weight for m in nets["alix"].encoder.convs if isinstance(m, th.nn.Conv2d)]
+    assert all(th.equal(a, b) for a, b in zip(copied, source, strict=True))
+
+
+def test_scale_flags():
+    reduced = config_from_args(parse_args([]))
+    assert reduced == OfflineConfig()
+    paper = config_from_args(parse_args(["--paper-scale", "--seeds", "5", "--device", "cuda"]))
+    assert (paper.transitions, paper.batch_size, paper.image_size, paper.fast_render) == (
+        15_000,
+        256,
+        84,
+        False,
+    )
+    assert paper.seeds == (5,) and paper.device == "cuda" and paper.scale == "paper, modified"
+    with pytest.raises(ValueError, match="augmented"):
+        run_experiment(OfflineConfig(agents=("frozen_pretrained",)), "/nonexistent")
+
+
+def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
+    out = tmp_path / "out"
+    argv = [
+        "--transitions", "500", "--image-size", "24", "--eval-steps", "6", "--improve-steps", "4",
+        "--batch-size", "8", "--seeds", "0", "--eval-episodes", "1", "--log-every", "3",
+        "--fixed-batch", "16", "--agents", "augmented", "non_augmented", "alix", "frozen_pretrained",
+        "proprioceptive", "--out", str(out), "--cache-dir", str(tmp_path / "cache"), "--threads", "2",
+    ]  # fmt: skip
+    main(argv)
+    table = (out / "table.md").read_text()
+    for paper in ("86.5 ± 11.3", "9.2 ± 12.1", "79.1 ± 7.7", "77.6 ± 18.5", "0.021", "-1.05", "15,000"):
+        assert paper in table
+    results = json.loads((out / "results.json").read_text())
+    run = results["agents"]["augmented"]["seeds"]["0"]
+    assert [row["step"] for row in run["evaluation"]] == [0, 3, 6]
+    assert f"| Augmented | {run['final_td_loss']:.4f} | 0.021 |" in table
+    assert results["data"]["transitions"] == 500 and results["config"]["scale"] == "reduced, modified"
+    assert results["agents"]["proprioceptive"]["seeds"]["0"]["evaluation"][-1]["nd_instant_released"] is None
+    assert run["evaluation"][-1]["jacobian_frobenius"] > 0
+    assert len(run["returns"]) == 1
+    for png in ("fig2_td_loss.png", "fig3_q_pearson.png", "fig7_nd.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    assert (out / "curves.csv").read_text().count("\naugmented,0,evaluation,") == 3
+    report_main([str(out / "results.json"), "--out", str(tmp_path / "redrawn")])  # from the saved curves
+    assert (tmp_path / "redrawn" / "table.md").read_text() == table
+
+
+@pytest.fixture(scope="module")
+def reduced_late_pearsons() -> dict[str, dict[str, float]]:
+    """The reduced default scale for augmented, non-augmented and A-LIX; for each Pearson curve the
+    late-training average (second half of the logged points, then the mean over seeds)."""
+    th.set_num_threads(2)
+    cache = Path(__file__).resolve().parents[1] / "logs" / "analysis_cache"
+    config = OfflineConfig(agents=("augmented", "non_augmented", "alix"))
+    results = run_experiment(config, cache)
+
+    def late(name: str, key: str) -> float:
+        runs = results["agents"][name]["seeds"].values()
+        return float(
+            np.mean(
+                [np.mean([row[key] for row in r["evaluation"][len(r["evaluation"]) // 2 :]]) for r in runs]
+            )
+        )
+
+    late_values = {
+        key: {name: late(name, key) for name in config.agents} for key in ("pearson_q_target", "pearson_q_mc")
+    }
+    print(f"late-training averages: {late_values}")
+    return late_values
+
+
+@pytest.mark.science
+def test_reduced_non_augmented_critic_fits_its_own_targets_most(reduced_late_pearsons):
+    """Paper section 3.2, Figure 3 (right): without augmentation Pearson(Q, target) is highest."""
+    target = reduced_late_pearsons["pearson_q_target"]
+    assert target["non_augmented"] > max(target["augmented"], target["alix"])
+
+
+# Fails at the reduced scale (measured: late Pearson(Q, MC) 0.34 non-augmented vs 0.07 augmented and
+# 0.00 A-LIX, 2 seeds, K=1000; 0.82 vs 0.34 at K=10k, 1 seed): see docs/analysis.md. Kept failing on
+# purpose: the paper's direction is not reproduced here, and issue 4 stays open on it.
+@pytest.mark.science
+def test_reduced_non_augmented_critic_fits_the_returns_least(reduced_late_pearsons):
+    """Paper section 3.2, Figure 3 (right): without augmentation Pearson(Q, MC return) is lowest."""
+    mc = reduced_late_pearsons["pearson_q_mc"]
+    assert mc["non_augmented"] < min(mc["augmented"], mc["alix"])
