@@ -69,20 +69,26 @@ def list_checkpoints(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_dir() and p.name.startswith("step_"))
 
 
-def validate(checkpoint: str | Path) -> dict[str, Any]:
-    """The manifest of ``checkpoint`` after checking every file it lists; raises :class:`CheckpointError`."""
-    checkpoint = Path(checkpoint)
-    manifest_path = checkpoint / MANIFEST
+def read_manifest(checkpoint: str | Path) -> dict[str, Any]:
+    """The manifest of ``checkpoint`` (files not checked); raises :class:`CheckpointError`."""
+    manifest_path = Path(checkpoint) / MANIFEST
     try:
         manifest = json.loads(manifest_path.read_text())
-        files = manifest["files"]
+        manifest["files"].items()
     except FileNotFoundError as error:
         raise CheckpointError(
             f"checkpoint {checkpoint} has no {MANIFEST} (not a checkpoint folder?)"
         ) from error
-    except (ValueError, KeyError, TypeError) as error:
+    except (ValueError, KeyError, TypeError, AttributeError) as error:
         raise CheckpointError(f"checkpoint file {manifest_path} is corrupted: {error}") from error
-    for name, expected in files.items():
+    return manifest
+
+
+def validate(checkpoint: str | Path) -> dict[str, Any]:
+    """The manifest of ``checkpoint`` after checking every file it lists; raises :class:`CheckpointError`."""
+    checkpoint = Path(checkpoint)
+    manifest = read_manifest(checkpoint)
+    for name, expected in manifest["files"].items():
         path = checkpoint / name
         if not path.is_file():
             raise CheckpointError(f"checkpoint file {path} is missing")
@@ -169,14 +175,18 @@ def save_checkpoint(
 
 
 def restore_checkpoint(
-    model: BaseAlgorithm, checkpoint: str | Path, callbacks: list[BaseCallback] | None = None
+    model: BaseAlgorithm,
+    checkpoint: str | Path,
+    callbacks: list[BaseCallback] | None = None,
+    validated: bool = False,
 ) -> dict:
     """Load ``checkpoint`` into a freshly built ``model`` (same algorithm, hyperparameters and envs) and
     its ``callbacks`` (the list given to :func:`save_checkpoint`; ``None``: leave callbacks alone); then
     ``model.learn(total - model.num_timesteps, reset_num_timesteps=False)`` continues the run.
-    Returns the manifest."""
+    ``validated``: the caller has just checked the files (:func:`find_checkpoint`), skip hashing them
+    again. Returns the manifest."""
     checkpoint = Path(checkpoint)
-    manifest = validate(checkpoint)
+    manifest = read_manifest(checkpoint) if validated else validate(checkpoint)
     if manifest["algorithm"] != type(model).__name__:
         raise CheckpointError(
             f"checkpoint {checkpoint} is of {manifest['algorithm']}, not {type(model).__name__}"

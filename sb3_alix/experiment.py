@@ -26,7 +26,8 @@ class ResumableExperimentManager(ExperimentManager):
     """:param checkpoint_freq: agent steps between checkpoints (0: none).
     :param keep_checkpoints: how many of the newest checkpoints to keep.
     :param train_argv: the train.py arguments, saved for ``--resume``.
-    :param resume_from: a checkpoint folder to continue from (its run folder is reused).
+    :param resume_from: a checkpoint folder to continue from (its run folder is reused), already
+        checked by :func:`~sb3_alix.checkpoints.find_checkpoint`.
     """
 
     def __init__(
@@ -68,7 +69,7 @@ class ResumableExperimentManager(ExperimentManager):
         results = super().setup_experiment()
         if results is not None and self.resume_from is not None:
             model, _ = results
-            manifest = restore_checkpoint(model, self.resume_from, self._run_callbacks())
+            manifest = restore_checkpoint(model, self.resume_from, self._run_callbacks(), validated=True)
             exact = (
                 ""
                 if manifest["env_restored_exactly"]

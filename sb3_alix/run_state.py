@@ -135,7 +135,7 @@ def _env_snapshot(env: gym.Env) -> list[Any] | None:
         keys = WRAPPER_STATE.get(type(layer))
         if keys is None:
             return None
-        state = {key: _copy(getattr(layer, key)) for key in keys if hasattr(layer, key)}
+        state = {key: copy.deepcopy(getattr(layer, key)) for key in keys if hasattr(layer, key)}
         if isinstance(layer, Monitor):
             state["elapsed"] = time.time() - layer.t_start
             if layer.results_writer is not None:
@@ -147,10 +147,6 @@ def _env_snapshot(env: gym.Env) -> list[Any] | None:
         return None
     states.append(inner_state)
     return states
-
-
-def _copy(value: Any) -> Any:
-    return copy.deepcopy(value)
 
 
 def env_snapshot(vec_env: VecEnv) -> dict[str, Any] | None:
@@ -189,7 +185,7 @@ def restore_env(vec_env: VecEnv, snapshot: dict[str, Any]) -> None:
                 if csv_text is not None and layer.results_writer is not None:
                     _rewrite_monitor_file(layer, csv_text)
             for key, value in state.items():
-                setattr(layer, key, _copy(value))
+                setattr(layer, key, copy.deepcopy(value))
         _inner_snapshot_fns(layers[-1])[1](layers[-1], states[-1])
     for key, value in snapshot["buf_obs"].items():
         dummy.buf_obs[key][:] = value
@@ -213,7 +209,7 @@ def callbacks_state(callbacks: list[BaseCallback]) -> list[dict[str, Any]]:
     for callback in callbacks:
         state: dict[str, Any] = {"type": type(callback).__name__, "n_calls": callback.n_calls}
         if isinstance(callback, EvalCallback):
-            state.update({key: _copy(getattr(callback, key)) for key in EVAL_CALLBACK_STATE})
+            state.update({key: copy.deepcopy(getattr(callback, key)) for key in EVAL_CALLBACK_STATE})
             state["eval_env"] = env_snapshot(callback.eval_env)
         states.append(state)
     return states
@@ -227,6 +223,6 @@ def restore_callbacks(callbacks: list[BaseCallback], states: list[dict[str, Any]
         callback.n_calls = state["n_calls"]
         if isinstance(callback, EvalCallback):
             for key in EVAL_CALLBACK_STATE:
-                setattr(callback, key, _copy(state[key]))
+                setattr(callback, key, copy.deepcopy(state[key]))
             if state["eval_env"] is not None:
                 restore_env(callback.eval_env, state["eval_env"])
