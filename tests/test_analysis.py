@@ -181,6 +181,7 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
         "--batch-size", "8", "--seeds", "0", "--eval-episodes", "1", "--log-every", "3",
         "--fixed-batch", "16", "--agents", "augmented", "non_augmented", "alix", "frozen_pretrained",
         "proprioceptive", "--out", str(out), "--cache-dir", str(tmp_path / "cache"), "--threads", "2",
+        "--heldout-transitions", "500",
     ]  # fmt: skip
     main(argv)
     table = (out / "table.md").read_text()
@@ -193,6 +194,12 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
     assert results["data"]["transitions"] == 500 and results["config"]["scale"] == "reduced, modified"
     assert results["agents"]["proprioceptive"]["seeds"]["0"]["evaluation"][-1]["nd_instant_released"] is None
     assert run["evaluation"][-1]["jacobian_frobenius"] > 0
+    # held-out episodes: other seeds' data, their own fixed batch, Q statistics only
+    assert results["heldout_data"]["transitions"] == 500
+    assert results["heldout_data"]["path"] != results["data"]["path"]
+    last = run["evaluation"][-1]
+    assert -1 <= last["heldout_pearson_q_mc"] <= 1 and "heldout_jacobian_frobenius" not in last
+    assert "held-out: Pearson(Q, MC return)" in table and "500 transitions, 1 episodes" in table
     assert len(run["returns"]) == 1
     for png in ("fig2_td_loss.png", "fig3_q_pearson.png", "fig7_nd.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
@@ -201,28 +208,47 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
     assert (tmp_path / "redrawn" / "table.md").read_text() == table
 
 
-@pytest.fixture(scope="module")
-def reduced_late_pearsons() -> dict[str, dict[str, float]]:
-    """The reduced default scale for augmented, non-augmented and A-LIX; for each Pearson curve the
-    late-training average (second half of the logged points, then the mean over seeds)."""
-    th.set_num_threads(2)
-    cache = Path(__file__).resolve().parents[1] / "logs" / "analysis_cache"
-    config = OfflineConfig(agents=("augmented", "non_augmented", "alix"))
-    results = run_experiment(config, cache)
+def test_seed_workers_give_the_sequential_results(tmp_path):
+    config = OfflineConfig(
+        transitions=500, image_size=24, eval_steps=4, improve_steps=2, batch_size=8, seeds=(0, 1),
+        eval_episodes=1, log_every=2, fixed_batch=16, heldout_transitions=0,
+        agents=("non_augmented", "proprioceptive"),
+    )  # fmt: skip
+    sequential = run_experiment(config, tmp_path)
+    parallel = run_experiment(config, tmp_path, workers=2, worker_threads=1)
+    assert parallel["workers"] == 2 and sequential["workers"] == 1
+    for name in config.agents:
+        for seed in ("0", "1"):
+            a, b = sequential["agents"][name]["seeds"][seed], parallel["agents"][name]["seeds"][seed]
+            assert b["final_td_loss"] == pytest.approx(a["final_td_loss"], rel=1e-4)
+            assert b["evaluation"][-1]["q_mean"] == pytest.approx(a["evaluation"][-1]["q_mean"], rel=1e-4)
+    seed_0, seed_1 = (sequential["agents"]["non_augmented"]["seeds"][s]["final_td_loss"] for s in "01")
+    assert seed_0 != seed_1
+
+
+ROOT = Path(__file__).resolve().parents[1]
+LATE_KEYS = ("pearson_q_target", "pearson_q_mc", "heldout_pearson_q_target", "heldout_pearson_q_mc")
+
+
+def late_averages(results: dict) -> dict[str, dict[str, float]]:
+    """For each Pearson curve and agent: the mean over the second half of the logged points, then
+    the mean over seeds."""
 
     def late(name: str, key: str) -> float:
         runs = results["agents"][name]["seeds"].values()
-        return float(
-            np.mean(
-                [np.mean([row[key] for row in r["evaluation"][len(r["evaluation"]) // 2 :]]) for r in runs]
-            )
-        )
+        halves = [r["evaluation"][len(r["evaluation"]) // 2 :] for r in runs]
+        return float(np.mean([np.mean([row[key] for row in half]) for half in halves]))
 
-    late_values = {
-        key: {name: late(name, key) for name in config.agents} for key in ("pearson_q_target", "pearson_q_mc")
-    }
-    print(f"late-training averages: {late_values}")
-    return late_values
+    values = {key: {name: late(name, key) for name in results["agents"]} for key in LATE_KEYS}
+    print(f"late-training averages: {values}")
+    return values
+
+
+@pytest.fixture(scope="module")
+def reduced_late_pearsons() -> dict[str, dict[str, float]]:
+    """The reduced default scale for augmented, non-augmented and A-LIX (2 seeds in 2 workers)."""
+    config = OfflineConfig(agents=("augmented", "non_augmented", "alix"))
+    return late_averages(run_experiment(config, ROOT / "logs" / "analysis_cache", workers=2))
 
 
 @pytest.mark.science
@@ -232,11 +258,25 @@ def test_reduced_non_augmented_critic_fits_its_own_targets_most(reduced_late_pea
     assert target["non_augmented"] > max(target["augmented"], target["alix"])
 
 
-# Fails at the reduced scale (measured: late Pearson(Q, MC) 0.34 non-augmented vs 0.07 augmented and
-# 0.00 A-LIX, 2 seeds, K=1000; 0.82 vs 0.34 at K=10k, 1 seed): see docs/analysis.md. Kept failing on
-# purpose: the paper's direction is not reproduced here, and issue 4 stays open on it.
+# Fails at the reduced scale, and is left failing on purpose: the paper's direction is not
+# reproduced on CPU-sized runs, on the training batch or on held-out episodes (docs/analysis.md,
+# "Pearson(Q, MC return)"); issue 4 waits on the paper-scale test below, which needs a GPU.
 @pytest.mark.science
 def test_reduced_non_augmented_critic_fits_the_returns_least(reduced_late_pearsons):
     """Paper section 3.2, Figure 3 (right): without augmentation Pearson(Q, MC return) is lowest."""
     mc = reduced_late_pearsons["pearson_q_mc"]
+    assert mc["non_augmented"] < min(mc["augmented"], mc["alix"])
+
+
+@pytest.mark.science
+@pytest.mark.skipif(not th.cuda.is_available(), reason="the paper's scale needs a CUDA GPU")
+def test_paper_scale_directions_on_the_training_batch(tmp_path):
+    """The paper's own measurement at its scale (15k transitions, K=15k, batch 256, 4 seeds): on the
+    training batch, the non-augmented critic's Pearson(Q, target) is the highest and its
+    Pearson(Q, MC return) the lowest. Never run here (no GPU was lent to this project)."""
+    argv = ["--paper-scale", "--agents", "augmented", "non_augmented", "alix", "--device", "cuda"]
+    main([*argv, "--out", str(tmp_path), "--cache-dir", str(ROOT / "logs" / "analysis_cache")])
+    late = late_averages(json.loads((tmp_path / "results.json").read_text()))
+    target, mc = late["pearson_q_target"], late["pearson_q_mc"]
+    assert target["non_augmented"] > max(target["augmented"], target["alix"])
     assert mc["non_augmented"] < min(mc["augmented"], mc["alix"])

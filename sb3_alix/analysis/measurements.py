@@ -9,6 +9,11 @@
   random shifts and LIX acts on the gradients that training sees.
 * the encoder's input-Jacobian Frobenius norm on 128 observations (appendix B.3).
 
+A second probe with ``encoder_stats=False`` measures the Q statistics on *held-out* episodes of the
+same random policy: SARSA with the data's next action has the transitions' own Monte-Carlo returns as
+its tabular fixed point, so on the training batch a critic that memorises its data also fits the
+returns; only unseen episodes tell fitting the returns from memorising them (docs/analysis.md).
+
 All of it runs under a forked, seeded torch RNG with A-LIX's dual updates paused, so measuring
 never changes the training run. Q is the first head's.
 """
@@ -45,6 +50,7 @@ class CriticProbe:
 
     :param ema_decay: per-measurement decay of the accumulated gradient (as the callback's, 0.9).
     :param jacobian_size: observations of the batch used for the Jacobian norm (128, appendix B.3).
+    :param encoder_stats: also measure ND and the Jacobian (else only the Q statistics).
     """
 
     def __init__(
@@ -54,10 +60,12 @@ class CriticProbe:
         seed: int = 0,
         ema_decay: float = 0.9,
         jacobian_size: int = 128,
+        encoder_stats: bool = True,
     ) -> None:
         self.batch = data.batch(idx)
         self.mc_returns = data.mc_returns[idx]
         self.seed, self.ema_decay, self.jacobian_size = seed, ema_decay, jacobian_size
+        self.encoder_stats = encoder_stats
         self.count = 0
         self._grad_ema: th.Tensor | None = None
 
@@ -72,7 +80,8 @@ class CriticProbe:
                 with th.no_grad():
                     target = agent.td_target(self.batch)
                 out = self._q_statistics(agent, target)
-                out.update(self._encoder_statistics(agent, target))
+                if self.encoder_stats:
+                    out.update(self._encoder_statistics(agent, target))
         finally:
             agent.train(training)
         self.count += 1

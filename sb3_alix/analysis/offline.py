@@ -8,6 +8,9 @@
 3. Policy improvement: ``improve_steps`` SGD steps of an actor against the frozen critic.
 4. The actor's return on the real env, ``eval_episodes`` episodes per seed.
 
+The curves are measured on a fixed batch of the training data (as the paper) and, with
+``heldout_transitions``, on a fixed batch of held-out episodes of the same policy (other seeds).
+
 For each seed every agent starts from the same networks and sees the same minibatches in the same
 order (appendix B.1). Outputs: :mod:`sb3_alix.analysis.report`. Command::
 
@@ -19,11 +22,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
 import os
 import shlex
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
@@ -52,6 +57,7 @@ class OfflineConfig:
     eval_episodes: int = 2
     log_every: int = 100
     fixed_batch: int = 256
+    heldout_transitions: int = 10_000
     agents: tuple[str, ...] = tuple(AGENTS)
     episode_seconds: float | None = None
     data_seed: int = 0
@@ -70,6 +76,10 @@ class OfflineConfig:
             episode_seconds=self.episode_seconds,
             seed=self.data_seed,
         )
+
+    def heldout_settings(self) -> DataSettings:
+        """Episodes of the same policy that policy evaluation never sees (the next data seed)."""
+        return replace(self.data_settings(), transitions=self.heldout_transitions, seed=self.data_seed + 1)
 
 
 # Section 3.2 / appendix B.1 with DrQ-v2's batch: mid-points of "10-20k" and "5-10k" SGD steps.
@@ -147,8 +157,12 @@ def run_agent(
     seed: int,
     device: th.device,
     pretrained: ALIXCnn | None = None,
+    heldout: tuple[OfflineDataset, np.ndarray] | None = None,
 ) -> tuple[dict, OfflineAgent]:
-    """Policy evaluation, policy improvement and the env evaluation of one agent and seed."""
+    """Policy evaluation, policy improvement and the env evaluation of one agent and seed.
+
+    :param heldout: held-out data and its fixed batch: their Q statistics are logged as ``heldout_*``.
+    """
     begin = time.perf_counter()
     spec = AGENTS[name]
     agent_data = AgentData(data, spec, config.gamma, device)
@@ -165,9 +179,19 @@ def run_agent(
         pretrained_encoder=pretrained,
     ).to(device)
     probe = CriticProbe(agent_data, fixed_idx, seed=seed)
+    heldout_probe = None
+    if heldout is not None:
+        heldout_data = AgentData(heldout[0], spec, config.gamma, device)
+        heldout_probe = CriticProbe(heldout_data, heldout[1], seed=seed, encoder_stats=False)
     rng = np.random.default_rng(seed)  # the same minibatches, in the same order, for every agent
 
-    evaluation = [{"step": 0, "td_loss": math.nan, **probe.measure(agent)}]
+    def measure(step: int, td_loss: float) -> dict:
+        row = {"step": step, "td_loss": td_loss, **probe.measure(agent)}
+        if heldout_probe is not None:
+            row.update({f"heldout_{k}": v for k, v in heldout_probe.measure(agent).items()})
+        return row
+
+    evaluation = [measure(0, math.nan)]
     agent.train(True)
     losses: list[th.Tensor] = []
     for step in range(1, config.eval_steps + 1):
@@ -175,7 +199,7 @@ def run_agent(
             agent.evaluation_step(agent_data.batch(rng.integers(0, len(agent_data), config.batch_size)))
         )
         if _logged(step, config.eval_steps, config.log_every):
-            evaluation.append({"step": step, "td_loss": _interval_mean(losses), **probe.measure(agent)})
+            evaluation.append(measure(step, _interval_mean(losses)))
             losses = []
 
     agent.freeze_critic()
@@ -219,44 +243,120 @@ def describe_data(data: OfflineDataset, path: Path, cached: bool, seconds: float
     }
 
 
+@dataclass
+class ExperimentData:
+    """The training data, its fixed batch, and the held-out data with its fixed batch (or ``None``)."""
+
+    data: OfflineDataset
+    fixed_idx: np.ndarray
+    info: dict
+    heldout: tuple[OfflineDataset, np.ndarray] | None
+    heldout_info: dict | None
+
+
+def load_data(config: OfflineConfig, cache_dir: Path | str) -> ExperimentData:
+    """The cached datasets of ``config`` (collected first where missing) and their fixed batches."""
+    begin = time.perf_counter()
+    data, path, cached = load_or_collect(config.data_settings(), cache_dir)
+    info = describe_data(data, path, cached, time.perf_counter() - begin)
+    fixed_idx = fixed_batch_indices(data.mc_returns(config.gamma)[1], config.fixed_batch, config.data_seed)
+    heldout, heldout_info = None, None
+    if config.heldout_transitions > 0:
+        begin = time.perf_counter()
+        heldout_data, heldout_path, heldout_cached = load_or_collect(config.heldout_settings(), cache_dir)
+        heldout_info = describe_data(heldout_data, heldout_path, heldout_cached, time.perf_counter() - begin)
+        heldout_idx = fixed_batch_indices(
+            heldout_data.mc_returns(config.gamma)[1], config.fixed_batch, config.data_seed
+        )
+        heldout = (heldout_data, heldout_idx)
+    return ExperimentData(data, fixed_idx, info, heldout, heldout_info)
+
+
+def run_seed(
+    config: OfflineConfig,
+    cache_dir: Path | str,
+    seed: int,
+    threads: int | None = None,
+    log: Callable[[str], None] = print,
+    loaded: ExperimentData | None = None,
+) -> dict[str, dict]:
+    """Every agent of ``config`` for one seed (in Table 2's order): ``{agent: run}``.
+
+    :param threads: torch CPU threads of this process (a worker of :func:`run_experiment`).
+    :param loaded: the data, when the caller has it (else read from ``cache_dir``).
+    """
+    if threads:
+        th.set_num_threads(threads)
+    device = resolve_device(config.device)
+    loaded = loaded or load_data(config, cache_dir)
+    runs, pretrained = {}, None
+    for name in ordered_agents(config.agents):
+        encoder_source = pretrained if name == "frozen_pretrained" else None
+        run, agent = run_agent(
+            name, config, loaded.data, loaded.fixed_idx, seed, device, encoder_source, loaded.heldout
+        )
+        if name == "augmented":
+            pretrained = agent.encoder
+        runs[name] = run
+        last = run["evaluation"][-1]
+        log(
+            f"seed {seed} {name:18s} td {run['final_td_loss']:.4f}  policy {run['final_policy_loss']:.3f}  "
+            f"return {np.mean(run['returns']):6.1f}  P(Q,target) {last['pearson_q_target']:.3f}  "
+            f"P(Q,MC) {last['pearson_q_mc']:.3f}  held-out P(Q,MC) "
+            f"{last.get('heldout_pearson_q_mc', math.nan):.3f}  [{run['seconds']:.0f} s]"
+        )
+    return runs
+
+
 def run_experiment(
     config: OfflineConfig,
     cache_dir: Path | str,
     log: Callable[[str], None] = print,
     command: str = "",
+    workers: int = 1,
+    worker_threads: int | None = None,
 ) -> dict:
-    """Every (seed, agent) run; returns the ``results`` dict that :func:`report.write_outputs` reads."""
+    """Every (seed, agent) run; returns the ``results`` dict that :func:`report.write_outputs` reads.
+
+    :param workers: processes running seeds in parallel; they print their progress lines themselves.
+    :param worker_threads: torch threads of each worker (default ``cpu_count // workers``).
+    """
     begin = time.perf_counter()
     device = resolve_device(config.device)
     agents = ordered_agents(config.agents)
-    data, path, cached = load_or_collect(config.data_settings(), cache_dir)
-    data_info = describe_data(data, path, cached, time.perf_counter() - begin)
+    loaded = load_data(config, cache_dir)  # collects once, before any worker starts
     log(
-        f"data: {len(data)} transitions ({'cached' if cached else 'collected'}, {data_info['seconds']:.0f} s)"
+        f"data: {len(loaded.data)} transitions ({'cached' if loaded.info['cached'] else 'collected'}, "
+        f"{loaded.info['seconds']:.0f} s)"
     )
-    fixed_idx = fixed_batch_indices(data.mc_returns(config.gamma)[1], config.fixed_batch, config.data_seed)
+    if loaded.heldout_info is not None:
+        log(
+            f"held-out data: {loaded.heldout_info['transitions']} transitions "
+            f"({'cached' if loaded.heldout_info['cached'] else 'collected'})"
+        )
 
+    workers = max(1, min(workers, len(config.seeds)))
+    if workers == 1:
+        per_seed = [run_seed(config, cache_dir, seed, log=log, loaded=loaded) for seed in config.seeds]
+        threads = th.get_num_threads()
+    else:
+        threads = worker_threads or max(1, (os.cpu_count() or 1) // workers)
+        context = multiprocessing.get_context("spawn")  # no forked torch / MuJoCo state
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = [pool.submit(run_seed, config, cache_dir, seed, threads) for seed in config.seeds]
+            per_seed = [future.result() for future in futures]
     runs: dict[str, dict] = {name: {"label": AGENTS[name].label, "seeds": {}} for name in agents}
-    for seed in config.seeds:
-        pretrained = None
+    for seed, seed_runs in zip(config.seeds, per_seed, strict=True):
         for name in agents:
-            encoder_source = pretrained if name == "frozen_pretrained" else None
-            run, agent = run_agent(name, config, data, fixed_idx, seed, device, encoder_source)
-            if name == "augmented":
-                pretrained = agent.encoder
-            runs[name]["seeds"][str(seed)] = run
-            last = run["evaluation"][-1]
-            log(
-                f"seed {seed} {name:18s} td {run['final_td_loss']:.4f}  policy {run['final_policy_loss']:.3f}  "
-                f"return {np.mean(run['returns']):6.1f}  P(Q,target) {last['pearson_q_target']:.3f}  "
-                f"P(Q,MC) {last['pearson_q_mc']:.3f}  [{run['seconds']:.0f} s]"
-            )
+            runs[name]["seeds"][str(seed)] = seed_runs[name]
     return {
         "command": command,
         "config": asdict(config),
-        "data": data_info,
+        "data": loaded.info,
+        "heldout_data": loaded.heldout_info,
         "device": str(device),
-        "threads": th.get_num_threads(),
+        "threads": threads,
+        "workers": workers,
         "cpu_count": os.cpu_count(),
         "seconds": time.perf_counter() - begin,
         "agents": runs,
@@ -280,9 +380,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--eval-episodes", type=int, help="env episodes per seed for the return")
     parser.add_argument("--log-every", type=int, help="SGD steps between curve points")
     parser.add_argument("--fixed-batch", type=int, help="size of the fixed batch of the curves")
+    parser.add_argument(
+        "--heldout-transitions", type=int, help="held-out episodes' transitions for the curves (0: none)"
+    )
     parser.add_argument("--data-seed", type=int)
     parser.add_argument("--device", help="auto (default), cpu, cuda, cuda:1, ...")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="processes running seeds in parallel (default 1)"
+    )
     parser.add_argument("--out", default="logs/analysis_offline", help="output folder")
     parser.add_argument("--cache-dir", default="logs/analysis_cache", help="dataset cache folder")
     return parser.parse_args(argv)
@@ -307,7 +413,11 @@ def main(argv: list[str] | None = None) -> None:
         th.set_num_threads(args.threads)
     config = config_from_args(args)
     command = "python -m sb3_alix.analysis.offline " + shlex.join(sys.argv[1:] if argv is None else argv)
-    results = run_experiment(config, args.cache_dir, command=command.strip())
+    if args.workers < 1:
+        raise SystemExit(f"--workers must be >= 1, got {args.workers}")
+    results = run_experiment(
+        config, args.cache_dir, command=command.strip(), workers=args.workers, worker_threads=args.threads
+    )
     table = write_outputs(results, args.out)
     print(f"wrote {table} and the plots in {table.parent} ({results['seconds'] / 60:.1f} min)")
 

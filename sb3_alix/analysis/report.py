@@ -33,6 +33,7 @@ PAPER_SCALE_TEXT = {
     "fast_render": "full rendering",
     "eval_episodes": "not stated",
     "fixed_batch": "not stated (Jacobian: 128)",
+    "heldout_transitions": "none (ours)",
 }
 SCALE_ROWS = {
     "transitions": "transitions N (uniform random policy, cheetah_run)",
@@ -44,6 +45,7 @@ SCALE_ROWS = {
     "fast_render": "rendering",
     "eval_episodes": "evaluation episodes per seed",
     "fixed_batch": "fixed batch for the curves",
+    "heldout_transitions": "held-out transitions (next data seed), for the held-out curves",
 }
 PAPER_JACOBIAN_RATIO = 2.85  # non-augmented / augmented encoder Jacobian norm (section 3.3)
 
@@ -53,7 +55,7 @@ def seed_runs(results: dict, name: str) -> list[dict]:
 
 
 def final_value(run: dict, key: str) -> float:
-    value = run["evaluation"][-1][key]
+    value = run["evaluation"][-1].get(key)  # absent: a run without held-out data
     return math.nan if value is None else value  # results.json stores nan as null
 
 
@@ -72,6 +74,8 @@ def summary(results: dict, name: str) -> dict[str, float]:
     for key in (
         "pearson_q_target",
         "pearson_q_mc",
+        "heldout_pearson_q_target",
+        "heldout_pearson_q_mc",
         "q_mean",
         "q_std",
         "nd_instant_released",
@@ -90,7 +94,9 @@ def _fmt(value: float | None, digits: int = 3) -> str:
 
 
 def _scale_value(config: dict, key: str) -> str:
-    value = config[key]
+    value = config.get(key)
+    if value is None:
+        return "-"
     if key == "seeds":
         return f"{len(value)} ({', '.join(map(str, value))})"
     if key == "fast_render":
@@ -112,7 +118,8 @@ def markdown_table(results: dict) -> str:
     for key, label in SCALE_ROWS.items():
         lines.append(f"| {label} | {_scale_value(config, key)} | {PAPER_SCALE_TEXT[key]} |")
     lines += [
-        f"| device, torch threads | {results['device']}, {results['threads']} | GPU |",
+        f"| device, torch threads, seed workers | {results['device']}, {results['threads']}, "
+        f"{results.get('workers', 1)} | GPU |",
         f"| wall time (collection + all runs) | {results['seconds'] / 60:.1f} min | - |",
         "",
         f"Data: {data['transitions']:,} transitions, {data['episodes']} completed episodes of "
@@ -149,15 +156,17 @@ def markdown_table(results: dict) -> str:
         "",
         f"## Critic at the end of policy evaluation (fixed batch of {config['fixed_batch']})",
         "",
-        "| Agent | Pearson(Q, target) | Pearson(Q, MC return) | Q mean | Q std | ND released | "
+        "| Agent | Pearson(Q, target) | Pearson(Q, MC return) | held-out: Pearson(Q, target) "
+        "| held-out: Pearson(Q, MC return) | Q mean | Q std | ND released | "
         "ND released, accumulated | ND paper | Jacobian norm | Jacobian / augmented |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in results["agents"]:
         s = summary(results, name)
         ratio = s["jacobian_frobenius"] / augmented_jacobian
         lines.append(
             f"| {AGENTS[name].label} | {_fmt(s['pearson_q_target'])} | {_fmt(s['pearson_q_mc'])} "
+            f"| {_fmt(s['heldout_pearson_q_target'])} | {_fmt(s['heldout_pearson_q_mc'])} "
             f"| {_fmt(s['q_mean'])} | {_fmt(s['q_std'])} | {_fmt(s['nd_instant_released'])} "
             f"| {_fmt(s['nd_accumulated_released'])} | {_fmt(s['nd_instant_paper'], 1)} "
             f"| {_fmt(s['jacobian_frobenius'], 2)} | {_fmt(ratio, 2)} |"
@@ -165,6 +174,11 @@ def markdown_table(results: dict) -> str:
     lines += [
         "",
         "Self-overfitting (section 3.2) reads as Pearson(Q, target) near 1 with a low Pearson(Q, MC return). "
+        "The first two correlations are on the fixed batch of training transitions (as the paper's); the "
+        "held-out ones on a fixed batch of episodes of the same random policy that policy evaluation never "
+        f"saw ({_heldout_text(results)}). SARSA with the data's next action has the training transitions' "
+        "own MC returns as its tabular fixed point, so on training transitions a critic that memorises its "
+        "data also correlates with their returns; held out, only what generalises does. "
         "Q and the Pearson correlations use the encoder in eval mode; ND is of the critic loss's gradient "
         "w.r.t. the final feature map with the regularisers on (released form: mean log(1 + noise/signal); "
         "paper form: mean noise/centre^2), accumulated = of a per-position EMA (0.9) of the batch-mean "
@@ -176,11 +190,20 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def _heldout_text(results: dict) -> str:
+    heldout = results.get("heldout_data")
+    if not heldout:
+        return "none in this run"
+    return f"{heldout['transitions']:,} transitions, {heldout['episodes']} episodes, random-policy return mean {heldout['episode_return_mean']:.1f}"
+
+
 def _curves(results: dict, name: str, key: str, phase: str = "evaluation") -> tuple[np.ndarray, np.ndarray]:
-    """Steps and the ``(seeds, steps)`` values of one metric."""
+    """Steps and the ``(seeds, steps)`` values of one metric (``nan`` where a row lacks it)."""
     runs = seed_runs(results, name)
     steps = np.array([row["step"] for row in runs[0][phase]])
-    values = np.array([[np.nan if row[key] is None else row[key] for row in r[phase]] for r in runs], float)
+    values = np.array(
+        [[np.nan if row.get(key) is None else row[key] for row in r[phase]] for r in runs], float
+    )
     return steps, values
 
 
@@ -212,8 +235,10 @@ def _plot_metric(
 
 
 def plot_q_pearson(results: dict, path: Path) -> None:
-    """Figure 3: Q on the fixed batch (median, 10-90% band), Pearson(Q, target), Pearson(Q, MC)."""
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
+    """Figure 3: Q on the fixed batch (median, 10-90% band), Pearson(Q, target), Pearson(Q, MC);
+    and Pearson(Q, MC) on the held-out episodes."""
+    fig, axes = plt.subplots(2, 2, figsize=(13, 9))
+    axes = axes.ravel()
     for i, name in enumerate(results["agents"]):
         if AGENTS[name].reward_norm:
             continue  # its Q is in standardised reward units
@@ -228,6 +253,8 @@ def plot_q_pearson(results: dict, path: Path) -> None:
     axes[1].set_title("Pearson(Q, SARSA target)")
     _plot_metric(axes[2], results, "pearson_q_mc")
     axes[2].set_title("Pearson(Q, Monte-Carlo return)")
+    _plot_metric(axes[3], results, "heldout_pearson_q_mc")
+    axes[3].set_title("Pearson(Q, Monte-Carlo return), held-out episodes")
     _finish(fig, axes, results, path)
 
 
