@@ -54,31 +54,56 @@ DEMO_OVERRIDES = {
 DEMO_EVAL = {"--eval-freq": "1000", "--eval-episodes": "2"}
 
 
+def _our_parser() -> argparse.ArgumentParser:
+    """The options train.py adds to rl-zoo3's (listed first by ``--help``)."""
+    parser = argparse.ArgumentParser(
+        add_help=False, usage=argparse.SUPPRESS, description="sb3-alix options (rl-zoo3's follow):"
+    )
+    parser.add_argument("--demo", action="store_true", help="reduced-scale run (minutes on a CPU)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        default=100_000,
+        metavar="N",
+        help="resumable checkpoint every N agent steps (default %(default)s; 0: none)",
+    )
+    parser.add_argument(
+        "--keep-checkpoints",
+        type=int,
+        default=2,
+        metavar="K",
+        help="keep the newest K checkpoints (default %(default)s)",
+    )
+    parser.add_argument(
+        "--resume",
+        default=None,
+        metavar="PATH",
+        help="continue the run in PATH (a run or checkpoint folder) with its own arguments",
+    )
+    parser.add_argument(
+        "--resume-fallback",
+        action="store_true",
+        help="with --resume: skip damaged checkpoints, take the newest good one",
+    )
+    return parser
+
+
+OUR_PARSER = _our_parser()
+
+
 def _pre_parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
-    parser = argparse.ArgumentParser(add_help=False)
+    """Our options and the rl-zoo3 options train.py reads too; the rest goes to rl-zoo3 untouched."""
+    parser = argparse.ArgumentParser(add_help=False, parents=[OUR_PARSER])
     parser.add_argument("--algo", default="td3_alix")
     parser.add_argument("--env", default="dmc-cheetah-run")
     parser.add_argument("-conf", "--conf-file", default=None)
     parser.add_argument("-params", "--hyperparams", nargs="+", default=[])
     parser.add_argument("-f", "--log-folder", default="logs")
     parser.add_argument("-tb", "--tensorboard-log", default=None)
-    parser.add_argument("--demo", action="store_true")
-    parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument("--checkpoint-freq", type=int, default=100_000)
-    parser.add_argument("--keep-checkpoints", type=int, default=2)
-    parser.add_argument("--resume", default=None)
-    parser.add_argument("--resume-fallback", action="store_true")
     return parser.parse_known_args(argv)
 
 
-OUR_OPTIONS = """sb3-alix options (rl-zoo3's follow):
-  --demo                   reduced-scale run (minutes on a CPU)
-  --checkpoint-freq N      resumable checkpoint every N agent steps (default 100000; 0: none)
-  --keep-checkpoints K     keep the newest K checkpoints (default 2)
-  --resume PATH            continue the run in PATH (a run or checkpoint folder) with its own arguments
-  --resume-fallback        with --resume: skip damaged checkpoints, take the newest good one
-  --no-progress            no progress bar
-"""
 RESUME_ALLOWED = {"--resume", "--resume-fallback", "--no-progress"}
 
 
@@ -117,7 +142,7 @@ def build_zoo_argv(argv: list[str]) -> tuple[list[str], argparse.Namespace]:
     """Validate our arguments and return the argv for ``rl_zoo3.train.train``."""
     args, rest = _pre_parse(argv)
     if "-h" in rest or "--help" in rest:
-        print(OUR_OPTIONS)
+        print(OUR_PARSER.format_help())
         return ["--help"], args
     algo_cls = check_algo(args.algo)
     check_env_id(args.env)

@@ -66,6 +66,15 @@ def test_zoo_argv_defaults():
     assert argv[argv.index("--eval-freq") + 1] == "5000" and "--progress" in argv
 
 
+def test_help_lists_our_options_with_their_defaults_before_rl_zoo3s(capsys):
+    argv, args = train_cli.build_zoo_argv(["--help"])
+    assert argv == ["--help"] and (args.checkpoint_freq, args.keep_checkpoints) == (100_000, 2)
+    shown = " ".join(capsys.readouterr().out.split())  # argparse wraps to the terminal's width
+    for flag in ("--demo", "--no-progress", "--checkpoint-freq N", "--keep-checkpoints K", "--resume PATH"):
+        assert flag in shown
+    assert "(default 100000; 0: none)" in shown and "(default 2)" in shown
+
+
 def test_short_real_run_writes_logs(tmp_path):
     cmd = [
         sys.executable,
