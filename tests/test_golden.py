@@ -1,0 +1,35 @@
+"""The restructured code gives the recorded seeded values bitwise (CPU, one torch thread).
+
+``tests/golden/golden.json`` was written by ``tests/golden/record.py`` from the code before the
+restructuring; a case whose defaults were changed on purpose since passes the switches that restore
+the recorded behaviour (see ``CASES`` there).
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch as th
+
+sys.path.insert(0, str(Path(__file__).parent / "golden"))
+import record  # noqa: E402
+
+GOLDEN = json.loads(record.GOLDEN.read_text())
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("name", sorted(record.CASES))
+def test_agent_golden_values(name):
+    assert record.run_case(name) == GOLDEN[name]
+
+
+def test_diagnostics_golden_values():
+    assert record.diagnostics_case() == GOLDEN["diagnostics_td3_alix"]
