@@ -18,6 +18,11 @@ import record  # noqa: E402
 GOLDEN = json.loads(record.GOLDEN.read_text())
 
 
+def same(result: dict, golden: dict) -> bool:
+    """Equal as JSON text: every float to its last bit, and ``nan`` equal to ``nan``."""
+    return json.dumps(result, sort_keys=True) == json.dumps(golden, sort_keys=True)
+
+
 @pytest.fixture(autouse=True)
 def one_thread():
     threads = th.get_num_threads()
@@ -28,8 +33,8 @@ def one_thread():
 
 @pytest.mark.parametrize("name", sorted(record.CASES))
 def test_agent_golden_values(name):
-    assert record.run_case(name) == GOLDEN[name]
+    assert same(record.run_case(name), GOLDEN[name])
 
 
 def test_diagnostics_golden_values():
-    assert record.diagnostics_case() == GOLDEN["diagnostics_td3_alix"]
+    assert same(record.diagnostics_case(), GOLDEN["diagnostics_td3_alix"])
