@@ -158,6 +158,15 @@ ATARI100K_TASKS: list[str] = list(_ATARI_KWARGS)
 SB3_ALIX_ENV_IDS: list[str] = DMC_TASKS + FIXTURE_TASKS + ATARI100K_TASKS
 
 
+def action_space_type(env_id: str) -> type[gym.spaces.Space] | None:
+    """The action space class of an sb3_alix id, known without building the env (None: not ours)."""
+    if env_id in _FIXTURE_KWARGS:
+        return gym.spaces.Discrete if _FIXTURE_KWARGS[env_id]["discrete"] else gym.spaces.Box
+    if env_id in _ATARI_KWARGS:
+        return gym.spaces.Discrete
+    return gym.spaces.Box if env_id in _DMC_KWARGS else None
+
+
 def register_envs() -> None:
     """Register every sb3_alix id with gymnasium; ids already registered are left as they are."""
     entries = [(env_id, "sb3_alix.envs.dmc:DMCPixelEnv", kw) for env_id, kw in _DMC_KWARGS.items()]
