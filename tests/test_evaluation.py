@@ -1,4 +1,4 @@
-"""Reference DMC numbers, rliable aggregates against hand-computed values, and the report CLI."""
+"""Reference numbers (DMC, Atari 100k), rliable aggregates against hand-computed values, and the report."""
 
 from __future__ import annotations
 
@@ -7,52 +7,76 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sb3_alix.envs.registration import ATARI100K_GAMES, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
 from sb3_alix.evaluation import aggregates
-from sb3_alix.evaluation.reference_dmc import (
-    ALGORITHMS,
-    PAPER_DMC_AVERAGES,
-    PAPER_DMC_RESULTS,
-    SUITE_TASKS,
-    paper_average,
+from sb3_alix.evaluation.atari_scores import (
+    PAPER_ATARI_SCORES,
+    PAPER_HNS_MEAN_MEDIAN,
+    RANDOM_HUMAN_SCORES,
+    hns_mean_median,
+    human_normalized,
 )
+from sb3_alix.evaluation.reference_dmc import ALGORITHMS, PAPER_DMC_RESULTS
 from sb3_alix.evaluation.report import Run, main
-from sb3_alix.sweep import MARKER
+from sb3_alix.runs import MARKER
+
+# tab:dmc_perf's printed "Average score" rows: suite -> checkpoint (frames) -> algorithm -> average
+PRINTED_DMC_AVERAGES = {
+    "medium": {
+        1_500_000: {"SAC": 52.28, "CURL": 291.73, "DrQ": 281.03, "DrQ-v2": 547.96, "A-LIX": 585.67},
+        3_000_000: {"SAC": 63.80, "CURL": 326.45, "DrQ": 300.27, "DrQ-v2": 671.40, "A-LIX": 720.30},
+    },
+    "hard": {
+        15_000_000: {"SAC": 5.64, "CURL": 5.74, "DrQ": 4.02, "DrQ-v2": 144.16, "A-LIX": 372.78},
+        30_000_000: {"SAC": 4.30, "CURL": 4.89, "DrQ": 4.90, "DrQ-v2": 477.74, "A-LIX": 592.48},
+    },
+}
+SUITES = {"medium": PAPER_MEDIUM_TASKS, "hard": PAPER_HARD_TASKS}
 
 
 def test_reference_tables_are_complete() -> None:
-    assert len(SUITE_TASKS["medium"]) == 12 and len(SUITE_TASKS["hard"]) == 3
-    assert "dmc-reach-duplo" in SUITE_TASKS["medium"]
     assert PAPER_DMC_RESULTS["A-LIX"]["dmc-cheetah-run"][3_000_000] == (864, 78)
     assert PAPER_DMC_RESULTS["DrQ-v2"]["dmc-humanoid-run"][15_000_000] == (22, 30)
     for algo in ALGORITHMS:
-        assert set(PAPER_DMC_RESULTS[algo]) == set(SUITE_TASKS["medium"] + SUITE_TASKS["hard"])
+        assert list(PAPER_DMC_RESULTS[algo]) == PAPER_MEDIUM_TASKS + PAPER_HARD_TASKS
+    assert list(RANDOM_HUMAN_SCORES) == list(ATARI100K_GAMES)
+    for scores in PAPER_ATARI_SCORES.values():
+        assert list(scores) == list(ATARI100K_GAMES)
 
 
 @pytest.mark.parametrize(
     ("suite", "checkpoint", "algo"),
-    [(s, c, a) for s, by_ckpt in PAPER_DMC_AVERAGES.items() for c in by_ckpt for a in ALGORITHMS],
+    [(s, c, a) for s, by_ckpt in PRINTED_DMC_AVERAGES.items() for c in by_ckpt for a in ALGORITHMS],
 )
 def test_paper_averages_reproduced_from_per_task_rows(suite: str, checkpoint: int, algo: str) -> None:
     # Per-task entries are printed rounded to integers, so the recomputed mean is within 0.5 of the print.
-    printed = PAPER_DMC_AVERAGES[suite][checkpoint][algo]
-    assert paper_average(algo, SUITE_TASKS[suite], checkpoint) == pytest.approx(printed, abs=0.5)
+    means = [PAPER_DMC_RESULTS[algo][task][checkpoint][0] for task in SUITES[suite]]
+    assert np.mean(means) == pytest.approx(PRINTED_DMC_AVERAGES[suite][checkpoint][algo], abs=0.5)
 
 
-def test_paper_average_alix_medium_3m() -> None:
-    assert paper_average("A-LIX", SUITE_TASKS["medium"], 3_000_000) == pytest.approx(8644 / 12)
-    assert round(paper_average("A-LIX", SUITE_TASKS["medium"], 3_000_000), 1) == pytest.approx(720.3)
-    with pytest.raises(KeyError, match="dmc-cheetah-run"):
-        paper_average("A-LIX", ["dmc-cheetah-run"], 123)
+@pytest.mark.parametrize("algo", list(PAPER_ATARI_SCORES))
+def test_paper_atari_hns_mean_and_median_reproduced(algo: str) -> None:
+    mean, median = hns_mean_median(PAPER_ATARI_SCORES[algo])
+    assert (round(mean, 3), round(median, 3)) == PAPER_HNS_MEAN_MEDIAN[algo]
 
 
-def test_normalise_iqm_and_optimality_gap_by_hand() -> None:
-    np.testing.assert_allclose(aggregates.normalise_dmc([0, 500, 1000]), [0.0, 0.5, 1.0])
-    # Sorted scores 0..7: trimming 25% each side leaves 2, 3, 4, 5.
-    assert aggregates.iqm(np.arange(8.0).reshape(2, 4)) == pytest.approx(3.5)
+def test_human_normalized_by_hand() -> None:
+    assert human_normalized("atari100k-pong", 14.6) == pytest.approx(1.0)  # human
+    assert human_normalized("Pong", -20.7) == pytest.approx(0.0)  # random
+    assert human_normalized("ms-pacman", 307.3 + 0.5 * (6951.6 - 307.3)) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="unknown Atari 100k game 'pacman'"):
+        human_normalized("pacman", 1.0)
+
+
+def test_iqm_and_optimality_gap_by_hand() -> None:
+    # One run of 8 tasks, scores 0..7 / 10: the IQM trims 25% each side, leaving 0.2..0.5 -> 0.35.
+    res = aggregates.aggregate_intervals({"a": np.arange(8.0).reshape(1, 8) / 10}, reps=50)["a"]
+    assert res["IQM"].point == pytest.approx(0.35)
     # Gaps below 1: 0.5, 0 (1.2 is clipped), 0.2, 1.0 -> mean 0.425.
-    assert aggregates.optimality_gap(np.array([[0.5, 1.2], [0.8, 0.0]])) == pytest.approx(0.425)
+    gap = aggregates.aggregate_intervals({"a": np.array([[0.5, 1.2], [0.8, 0.0]])}, reps=50)["a"]
+    assert gap["Optimality Gap"].point == pytest.approx(0.425)
     with pytest.raises(ValueError, match=r"\(3,\)"):
-        aggregates.iqm(np.zeros(3))
+        aggregates.aggregate_intervals({"a": np.zeros(3)})
 
 
 def test_probability_of_improvement_by_hand() -> None:
@@ -191,7 +215,7 @@ def test_report_over_sweep_layout_on_fixture(tmp_path: Path) -> None:
     assert "`b` / `pixel-reach` seed 1: no sweep completion marker" in missing
 
 
-def test_report_rejects_wrong_fixture_episodes_mixed_layouts_and_atari(tmp_path: Path) -> None:
+def test_report_rejects_wrong_fixture_episodes_mixed_layouts_and_mixed_suites(tmp_path: Path) -> None:
     args = ["--algos", "a", "--envs", "pixel-reach", "--out", str(tmp_path / "r"), "--reps", "20"]
     _write_sweep_run(tmp_path / "long", "a", 0, 10.0, ep_length=100)
     with pytest.raises(ValueError, match="assumes 50-step episodes"):
@@ -201,5 +225,64 @@ def test_report_rejects_wrong_fixture_episodes_mixed_layouts_and_atari(tmp_path:
     (mixed / "a" / "pixel-reach_1").mkdir()
     with pytest.raises(ValueError, match="both rl-zoo3 run folders"):
         main(["--log-folder", str(mixed), *args])
-    with pytest.raises(ValueError, match="pixel-reach, pixel-reach-discrete"):
-        main(["--log-folder", str(mixed), "--algos", "a", "--envs", "atari100k-pong", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match=r"Atari games \['atari100k-pong'\] .* \['dmc-cheetah-run'\]"):
+        main(["--log-folder", str(mixed), "--algos", "a", "--envs", "atari100k-pong", "dmc-cheetah-run"])
+    with pytest.raises(ValueError, match="reps .* must be >= 1, got 0"):
+        main(["--log-folder", str(mixed), "--algos", "a", "--envs", "pixel-reach", "--reps", "0"])
+
+
+def _write_atari_run(folder: Path, score: float) -> None:
+    """A run scoring ``score`` in every evaluation, up to 100k agent steps (400k frames)."""
+    folder.mkdir(parents=True)
+    steps = np.array([0, 50_000, 100_000])
+    np.savez(folder / "evaluations.npz", timesteps=steps, results=np.full((3, 2), score))
+
+
+def test_report_over_atari_runs(tmp_path: Path) -> None:
+    logs = tmp_path / "logs"
+    # HNS by hand: Pong random -20.7, human 14.6; Breakout random 1.7, human 30.5
+    for run_id, pong in ((1, -20.7), (2, 14.6)):  # HNS 0 and 1
+        _write_atari_run(logs / "a" / f"atari100k-pong_{run_id}", pong)
+        _write_atari_run(logs / "a" / f"atari100k-breakout_{run_id}", 1.7 + 0.25 * 28.8)  # HNS 0.25
+        _write_atari_run(logs / "b" / f"atari100k-pong_{run_id}", -20.7)
+        _write_atari_run(logs / "b" / f"atari100k-breakout_{run_id}", 1.7)
+    (logs / "c" / "atari100k-pong_1").mkdir(parents=True)  # a run folder without evaluations
+    envs = ["atari100k-pong", "atari100k-breakout"]
+    text = main(["--log-folder", str(logs), "--algos", "a", "b", "c", "--envs", *envs,
+                 "--out", str(tmp_path / "r"), "--reps", "50"]).read_text()  # fmt: skip
+    assert text.startswith("# Atari 100k evaluation report") and "x 4 (action repeat)" in text
+    assert "### Atari 100k games, 400k frames" in text  # the paper's only checkpoint: 100k agent steps
+    assert "### Stage 1 (400k frames on Atari 100k games)" in text
+    assert "| Game | Random | Human | DER (paper, 400k frames) | A-LIX (paper, 400k frames) |" in text
+    assert "| atari100k-pong | -20.7 | 14.6 | -19.3 | 6.03 | -3.0 ± 17.6 | -20.7 ± 0.0 | missing |" in text
+    # DER's Pong: (-19.3 + 20.7) / 35.3 = 0.040; A-LIX's: (6.03 + 20.7) / 35.3 = 0.757
+    assert "| atari100k-pong | 0.040 | 0.757 | 0.500 ± 0.500 | 0.000 ± 0.000 | missing |" in text
+    assert "| atari100k-breakout | 0.007 | 0.758 | 0.250 ± 0.000 | 0.000 ± 0.000 | missing |" in text
+    der = (1.4 / 35.3 + 0.2 / 28.8) / 2  # mean = median over two games
+    alix = ((6.03 + 20.7) / 35.3 + (23.52 - 1.7) / 28.8) / 2
+    assert f"| **Mean** | {der:.3f} | {alix:.3f} | 0.375 | 0.000 | n/a |" in text
+    assert "DER 0.285 / 0.161, A-LIX 0.753 / 0.411 over its 26 games" in text
+    # a's runs: [0, 0.25] and [1, 0.25]: median of task means 0.375, IQM 0.25, mean 0.375, gap 0.625
+    assert "| a | 2 | 0.375 [" in text and "| 0.250 [" in text and "| 0.625 [" in text
+    missing = text.split("## Missing / partial runs")[1]
+    assert "`c` / `atari100k-pong`: no `evaluations.npz` in 1 of its 1 run folders (run 1 (" in missing
+    assert "`c` / `atari100k-pong`: no runs under" not in missing
+    assert "`c` / `atari100k-breakout`: no runs under" in missing
+    assert "Wilcoxon signed-rank test of A-LIX vs DrQ-v2" not in text
+
+
+def test_report_easy_task_checkpoints_and_paper_wilcoxon(tmp_path: Path) -> None:
+    logs = tmp_path / "logs"
+    for algo in ("x", "y"):
+        for env, steps in (("dmc-walker-walk", 500_000), ("dmc-cheetah-run", 1_500_000)):
+            _write_run(
+                logs / algo / f"{env}_1", np.array([0, steps // 2, steps]), 500.0, np.random.default_rng(2)
+            )
+    text = main(["--log-folder", str(logs), "--algos", "x", "y", "--envs", "dmc-walker-walk",
+                 "--out", str(tmp_path / "r"), "--reps", "20"]).read_text()  # fmt: skip
+    assert "### Easy tasks, 500k frames" in text and "### Easy tasks, 1M frames" in text
+    assert "None: every run reaches every checkpoint." in text
+    assert "The paper's Wilcoxon" not in text  # the easy tasks are not the paper's
+    text = main(["--log-folder", str(logs), "--algos", "x", "y", "--envs", "dmc-cheetah-run",
+                 "--out", str(tmp_path / "r"), "--reps", "20"]).read_text()  # fmt: skip
+    assert "at this stage: p = 0.0057." in text and "at this stage: p = 0.0053." in text

@@ -1,4 +1,4 @@
-"""``atari100k-<game>``: the Atari 100k protocol (paper table 7; ALGORITHM.md section 6) on ale-py.
+"""``atari100k-<game>``: the Atari 100k protocol (paper table 7; docs/algorithm.md) on ale-py.
 
 Built from gymnasium's and SB3's own wrappers, outermost last:
 
@@ -26,6 +26,9 @@ from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeE
 
 from sb3_alix.envs.registration import ATARI100K_GAMES
 
+ACTION_REPEAT = 4
+"""Paper table 7: action repetitions (1 agent step = 4 frames)."""
+
 MAX_EPISODE_FRAMES = 108_000
 """Paper table 7: max episode frames (27,000 agent steps at action repeat 4)."""
 
@@ -35,7 +38,7 @@ EVAL_KWARGS: dict[str, bool] = {"clip_rewards": False, "terminal_on_life_loss": 
 
 def make_atari100k(
     game: str,
-    frame_skip: int = 4,
+    frame_skip: int = ACTION_REPEAT,
     screen_size: int = 84,
     frame_stack: int = 4,
     noop_max: int = 30,

@@ -1,8 +1,9 @@
-"""Normalised scores and rliable aggregates with stratified-bootstrap confidence intervals.
+"""rliable aggregates with stratified-bootstrap confidence intervals, and the paired Wilcoxon test.
 
-Score matrices are ``(n_runs, n_tasks)`` arrays of normalised scores (DMC: return / 1000). The
-aggregates follow Agarwal et al. 2021 (``rliable``), as in the paper's appendix A.1; the paired
-Wilcoxon signed-rank test is the paper's significance test between A-LIX and DrQ-v2.
+Score matrices are ``(n_runs, n_tasks)`` arrays of normalised scores
+(:mod:`sb3_alix.evaluation.score_ranges`: DMC return / 1000, Atari human-normalised). The aggregates
+follow Agarwal et al. 2021 (``rliable``), as in the paper's appendix A.1; the paired Wilcoxon
+signed-rank test is the paper's significance test between A-LIX and DrQ-v2.
 """
 
 from __future__ import annotations
@@ -16,8 +17,6 @@ from rliable import library as rly
 from rliable import metrics
 from scipy import stats
 
-from sb3_alix.evaluation.score_ranges import DMC_MAX_RETURN
-
 AGGREGATE_METRICS: tuple[str, ...] = ("Median", "IQM", "Mean", "Optimality Gap")
 
 
@@ -30,26 +29,11 @@ class Interval:
     high: float
 
 
-def normalise_dmc(returns: np.ndarray | float) -> np.ndarray:
-    """DMC normalised score: episode return / 1000 (the maximum return of every DMC task)."""
-    return np.asarray(returns, dtype=np.float64) / DMC_MAX_RETURN
-
-
 def _check_matrix(name: str, scores: np.ndarray) -> np.ndarray:
     scores = np.asarray(scores, dtype=np.float64)
     if scores.ndim != 2 or scores.size == 0:
         raise ValueError(f"{name}: expected a non-empty (n_runs, n_tasks) matrix, got shape {scores.shape}")
     return scores
-
-
-def iqm(scores: np.ndarray) -> float:
-    """Interquartile mean over all runs and tasks (mean of the middle 50% of the scores)."""
-    return float(metrics.aggregate_iqm(_check_matrix("iqm", scores)))
-
-
-def optimality_gap(scores: np.ndarray, threshold: float = 1.0) -> float:
-    """Mean amount by which scores fall short of ``threshold`` (scores above it count as ``threshold``)."""
-    return float(metrics.aggregate_optimality_gap(_check_matrix("optimality_gap", scores), gamma=threshold))
 
 
 def _interval_estimates(

@@ -1,9 +1,11 @@
-"""Human-normalised Atari 100k scores (ALGORITHM.md section 6).
+"""Human-normalised Atari 100k scores and the paper's per-game results (docs/algorithm.md).
 
 ``HNS = (score - random) / (human - random)`` with the Random and Human columns of the paper's
-appendix table "Full results for the Atari 100k benchmark" (``tab:full_atari_res``), whose last
-column, A-LIX's per-game scores over 10 seeds, is kept as reference data (:data:`PAPER_ALIX_SCORES`;
-its human-normalised mean is 0.753 and median 0.411 in the paper).
+appendix table "Full results for the Atari 100k benchmark" (``tab:full_atari_res``, final scores
+after 100k agent steps = 400k frames). Two of its algorithm columns are kept as reference data for
+the report (:data:`PAPER_ATARI_SCORES`): DER (van Hasselt et al. 2019), the agent A-LIX is built
+into, and A-LIX (10 seeds), with the printed human-normalised means and medians
+(:data:`PAPER_HNS_MEAN_MEDIAN`).
 """
 
 from __future__ import annotations
@@ -42,6 +44,36 @@ RANDOM_HUMAN_SCORES: dict[str, tuple[float, float]] = {
     "UpNDown": (533.40, 11693.20),
 }
 
+# Same table, column "DER".
+PAPER_DER_SCORES: dict[str, float] = {
+    "Alien": 739.9,
+    "Amidar": 188.6,
+    "Assault": 431.2,
+    "Asterix": 470.8,
+    "BankHeist": 51,
+    "BattleZone": 10124.6,
+    "Boxing": 0.2,
+    "Breakout": 1.9,
+    "ChopperCommand": 861.8,
+    "CrazyClimber": 16185.3,
+    "DemonAttack": 508,
+    "Freeway": 27.9,
+    "Frostbite": 866.8,
+    "Gopher": 349.5,
+    "Hero": 6857,
+    "Jamesbond": 301.6,
+    "Kangaroo": 779.3,
+    "Krull": 2851.5,
+    "KungFuMaster": 14346.1,
+    "MsPacman": 1204.1,
+    "Pong": -19.3,
+    "PrivateEye": 97.8,
+    "Qbert": 1152.9,
+    "RoadRunner": 9600,
+    "Seaquest": 354.1,
+    "UpNDown": 2877.4,
+}
+
 # Same table, column "A-LIX (Ours)": final mean score per game over 10 seeds.
 PAPER_ALIX_SCORES: dict[str, float] = {
     "Alien": 902,
@@ -75,8 +107,17 @@ PAPER_ALIX_SCORES: dict[str, float] = {
 PAPER_ALIX_HNS_MEAN = 0.753
 PAPER_ALIX_HNS_MEDIAN = 0.411
 
+PAPER_ATARI_SCORES: dict[str, dict[str, float]] = {"DER": PAPER_DER_SCORES, "A-LIX": PAPER_ALIX_SCORES}
+"""The paper's final per-game scores, by algorithm (columns of ``tab:full_atari_res``)."""
 
-def _canonical(game: str) -> str:
+PAPER_HNS_MEAN_MEDIAN: dict[str, tuple[float, float]] = {
+    "DER": (0.285, 0.161),
+    "A-LIX": (PAPER_ALIX_HNS_MEAN, PAPER_ALIX_HNS_MEDIAN),
+}
+"""The table's "Human Norm. Mean" and "Human Norm. Median" rows (over the 26 games), by algorithm."""
+
+
+def canonical_game(game: str) -> str:
     """``"ms-pacman"``, ``"atari100k-ms-pacman"``, ``"MsPacman"`` or ``"Ms Pacman"`` -> ``"MsPacman"``."""
     key = game.removeprefix("atari100k-").replace("-", "").replace("_", "").replace(" ", "").lower()
     for name in RANDOM_HUMAN_SCORES:
@@ -85,15 +126,15 @@ def _canonical(game: str) -> str:
     raise ValueError(f"unknown Atari 100k game {game!r}; valid: {list(RANDOM_HUMAN_SCORES)}")
 
 
-def human_normalized(game: str, score: float) -> float:
+def human_normalized(game: str, score: float | np.ndarray) -> float | np.ndarray:
     """``(score - random) / (human - random)`` for one game (CamelCase, hyphenated or env id)."""
-    random, human = RANDOM_HUMAN_SCORES[_canonical(game)]
+    random, human = RANDOM_HUMAN_SCORES[canonical_game(game)]
     return (score - random) / (human - random)
 
 
 def human_normalized_scores(scores: Mapping[str, float]) -> dict[str, float]:
     """Per-game human-normalised scores of ``{game: score}``."""
-    return {_canonical(game): human_normalized(game, score) for game, score in scores.items()}
+    return {canonical_game(game): human_normalized(game, score) for game, score in scores.items()}
 
 
 def hns_mean_median(scores: Mapping[str, float]) -> tuple[float, float]:

@@ -3,11 +3,12 @@
 ``tab:dmc_perf`` ("Full results for the DeepMind Control Suite benchmark", 10 seeds, 10 evaluation
 episodes per checkpoint) gives per-task mean ± std returns of SAC, CURL, DrQ, DrQ-v2 and A-LIX on the
 12 *medium* tasks at 1.5M and 3.0M frames and on the 3 *hard* humanoid tasks at 15M and 30M frames,
-plus an "Average score" row per block (:data:`PAPER_DMC_AVERAGES`). The per-task entries are printed
-rounded to integers, so averages recomputed from them match the printed rows only to within 0.5.
-Section 5 reports the DMC results as figures only; its Wilcoxon signed-rank p-values (A-LIX vs DrQ-v2,
-15 tasks x 5 seeds) are kept in :data:`PAPER_WILCOXON_P_VALUES`. Checkpoints are in environment
-frames (agent steps x action repeat 2). Task names are this package's env ids.
+plus an "Average score" row per block (the per-task entries are printed rounded to integers, so the
+report's averages recomputed from them match those rows to within 0.5). The appendix's Wilcoxon
+signed-rank p-values of A-LIX vs DrQ-v2 (15 tasks x 5 seeds) are :data:`PAPER_WILCOXON_P_VALUES`.
+Checkpoints are in environment frames (agent steps x action repeat 2). Task names are this package's
+env ids; the rows cover :data:`~sb3_alix.envs.registration.PAPER_MEDIUM_TASKS` and
+:data:`~sb3_alix.envs.registration.PAPER_HARD_TASKS`.
 """
 
 from __future__ import annotations
@@ -85,9 +86,6 @@ _HARD_ROWS: dict[str, tuple[tuple[float, float], ...]] = {
     ),
 }  # fmt: skip
 
-MEDIUM_TASKS: tuple[str, ...] = tuple(_MEDIUM_ROWS)
-HARD_TASKS: tuple[str, ...] = tuple(_HARD_ROWS)
-
 
 def _by_algorithm(
     rows: dict[str, tuple[tuple[float, float], ...]], checkpoints: tuple[int, int]
@@ -110,35 +108,6 @@ PAPER_DMC_RESULTS: dict[str, dict[str, dict[int, tuple[float, float]]]] = {
 }
 """``algorithm -> task -> checkpoint (frames) -> (mean, std)`` from ``tab:dmc_perf``."""
 
-PAPER_DMC_AVERAGES: dict[str, dict[int, dict[str, float]]] = {
-    "medium": {
-        1_500_000: {"SAC": 52.28, "CURL": 291.73, "DrQ": 281.03, "DrQ-v2": 547.96, "A-LIX": 585.67},
-        3_000_000: {"SAC": 63.80, "CURL": 326.45, "DrQ": 300.27, "DrQ-v2": 671.40, "A-LIX": 720.30},
-    },
-    "hard": {
-        15_000_000: {"SAC": 5.64, "CURL": 5.74, "DrQ": 4.02, "DrQ-v2": 144.16, "A-LIX": 372.78},
-        30_000_000: {"SAC": 4.30, "CURL": 4.89, "DrQ": 4.90, "DrQ-v2": 477.74, "A-LIX": 592.48},
-    },
-}
-"""The "Average score" rows of ``tab:dmc_perf``: ``suite -> checkpoint -> algorithm -> average``."""
-
-SUITE_TASKS: dict[str, tuple[str, ...]] = {"medium": MEDIUM_TASKS, "hard": HARD_TASKS}
-SUITE_CHECKPOINTS: dict[str, tuple[int, int]] = {"medium": MEDIUM_CHECKPOINTS, "hard": HARD_CHECKPOINTS}
-
-PAPER_WILCOXON_P_VALUES: dict[str, float] = {"50%": 0.0057, "100%": 0.0053}
-"""Section 5 / appendix: Wilcoxon p-values of A-LIX vs DrQ-v2 at 50% and 100% of the total frames."""
-
-
-def paper_average(algorithm: str, tasks: tuple[str, ...] | list[str], checkpoint: int) -> float:
-    """Mean of the paper's per-task means of ``algorithm`` over ``tasks`` at ``checkpoint`` frames."""
-    if algorithm not in PAPER_DMC_RESULTS:
-        raise KeyError(f"unknown paper algorithm {algorithm!r}; known: {', '.join(ALGORITHMS)}")
-    table = PAPER_DMC_RESULTS[algorithm]
-    means = []
-    for task in tasks:
-        if task not in table or checkpoint not in table[task]:
-            raise KeyError(f"the paper reports no {algorithm} result for {task!r} at {checkpoint} frames")
-        means.append(table[task][checkpoint][0])
-    if not means:
-        raise ValueError("paper_average needs at least one task")
-    return sum(means) / len(means)
+PAPER_WILCOXON_P_VALUES: tuple[float, float] = (0.0057, 0.0053)
+"""Appendix "Detailed Results": Wilcoxon signed-rank p-values of A-LIX vs DrQ-v2 over the 15 tasks x 5
+seeds, paired by seed, at 50% and at 100% of the total frames (the report's stages 1 and 2)."""

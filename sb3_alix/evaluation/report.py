@@ -8,11 +8,11 @@ Usage::
 Runs are read from rl-zoo3's ``<log-folder>/<algo>/<env>_<N>/evaluations.npz`` (run id ``N``) or from
 a sweep's ``<log-folder>/<algo>/<env>/seed_<S>/<algo>/<env>_<N>/evaluations.npz`` (run id = seed ``S``,
 :mod:`sb3_alix.sweep`); ``EvalCallback`` writes ``timesteps`` in agent steps and ``results`` of shape
-``(n_evals, n_episodes)``. Envs: ``dmc-*`` and the fixtures (normalisation:
-:mod:`sb3_alix.evaluation.score_ranges`). Checkpoints are in environment frames = agent steps x action
-repeat. A run's value at a checkpoint is the mean return of its last evaluation at or before the
-checkpoint; a run whose last evaluation lies before the checkpoint has no value there and is listed
-under "Missing / partial runs" instead of being averaged.
+``(n_evals, n_episodes)``. Envs: ``dmc-*``, the fixtures, or ``atari100k-*`` games (not mixed with
+the others; normalisation: :mod:`sb3_alix.evaluation.score_ranges`). Checkpoints are in environment
+frames = agent steps x action repeat. A run's value at a checkpoint is the mean return of its last
+evaluation at or before the checkpoint; a run whose last evaluation lies before the checkpoint has no
+value there and is listed under "Missing / partial runs" instead of being averaged.
 """
 
 from __future__ import annotations
@@ -26,22 +26,43 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sb3_alix.envs.atari import ACTION_REPEAT as ATARI_ACTION_REPEAT
+from sb3_alix.envs.registration import EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
 from sb3_alix.evaluation import aggregates, score_ranges
+from sb3_alix.evaluation.atari_scores import (
+    PAPER_ATARI_SCORES,
+    PAPER_HNS_MEAN_MEDIAN,
+    RANDOM_HUMAN_SCORES,
+    canonical_game,
+    hns_mean_median,
+)
 from sb3_alix.evaluation.reference_dmc import (
     ALGORITHMS,
     HARD_CHECKPOINTS,
-    HARD_TASKS,
     MEDIUM_CHECKPOINTS,
-    MEDIUM_TASKS,
     PAPER_DMC_RESULTS,
+    PAPER_WILCOXON_P_VALUES,
 )
-from sb3_alix.evaluation.score_ranges import FIXTURE_REFERENCES, REFERENCE_POLICIES, is_fixture
-from sb3_alix.sweep import MARKER, seed_folders, zoo_run_dirs
+from sb3_alix.evaluation.score_ranges import FIXTURE_REFERENCES, REFERENCE_POLICIES, is_atari, is_fixture
+from sb3_alix.runs import MARKER, seed_folders, zoo_run_dirs
 
 matplotlib.use("Agg")
 
 DMC_ACTION_REPEAT = 2
 FIXTURE_ACTION_REPEAT = 1
+EASY_CHECKPOINTS = (500_000, 1_000_000)
+"""The easy tasks are not in the paper: DrQ-v2's budget of 1M frames (zoo_configs: 500k agent steps)."""
+ATARI_CHECKPOINTS = (400_000,)
+"""Atari 100k: the paper reports the final scores only, after 100k agent steps = 400k frames."""
+GROUP_TITLES = {
+    "medium": "medium tasks",
+    "hard": "hard tasks",
+    "easy": "easy tasks",
+    "other": "other DMC tasks",
+    "custom": "custom tasks",
+    "fixture": "fixture tasks",
+    "atari": "Atari 100k games",
+}
 
 
 @dataclass(frozen=True)
@@ -63,8 +84,13 @@ class Run:
 
 
 def default_checkpoints(env: str) -> tuple[int, ...]:
-    """The paper's checkpoints (frames) for ``env``: hard tasks 15M/30M, every other DMC task 1.5M/3M."""
-    return HARD_CHECKPOINTS if env in HARD_TASKS else MEDIUM_CHECKPOINTS
+    """Checkpoints (frames) of ``env``: the paper's (hard tasks 15M/30M, Atari 400k, other DMC tasks
+    1.5M/3M), the easy tasks' 0.5M/1M."""
+    if is_atari(env):
+        return ATARI_CHECKPOINTS
+    if env in PAPER_HARD_TASKS:
+        return HARD_CHECKPOINTS
+    return EASY_CHECKPOINTS if env in EASY_TASKS else MEDIUM_CHECKPOINTS
 
 
 def fixture_checkpoints(env: str, runs: Sequence[Run]) -> tuple[int, int]:
@@ -76,18 +102,27 @@ def fixture_checkpoints(env: str, runs: Sequence[Run]) -> tuple[int, int]:
 
 
 def task_group(env: str, custom: bool) -> str:
-    """Table block of ``env``: ``fixture``, else the paper's ``medium``/``hard`` split or ``custom``."""
+    """Table block of ``env`` (a key of :data:`GROUP_TITLES`): ``fixture``, ``atari``, else the DMC
+    ``medium`` / ``hard`` / ``easy`` / ``other`` split, or ``custom`` for custom checkpoints."""
     if is_fixture(env):
         return "fixture"
+    if is_atari(env):
+        return "atari"
     if custom:
         return "custom"
-    return "hard" if env in HARD_TASKS else "medium"
+    if env in PAPER_HARD_TASKS:
+        return "hard"
+    if env in PAPER_MEDIUM_TASKS:
+        return "medium"
+    return "easy" if env in EASY_TASKS else "other"
 
 
 def action_repeat_of(env: str, override: int | None) -> int:
-    """``override`` if given, else 2 on DMC and 1 on the fixtures (one frame per step)."""
+    """``override`` if given, else 2 on DMC, 4 on Atari and 1 on the fixtures (one frame per step)."""
     if override is not None:
         return override
+    if is_atari(env):
+        return ATARI_ACTION_REPEAT
     return FIXTURE_ACTION_REPEAT if is_fixture(env) else DMC_ACTION_REPEAT
 
 
@@ -161,15 +196,23 @@ def load_runs(
             folders, folder_notes = run_folders(log_folder, algo, env)
             notes += folder_notes
             length = score_ranges.FIXTURE_EPISODE_LENGTH if is_fixture(env) else None
+            without: list[tuple[int, Path]] = []
             for run_id, folder in folders:
                 npz = folder / "evaluations.npz"
                 if not npz.is_file():
-                    notes.append(f"`{algo}` / `{env}` run {run_id}: no `evaluations.npz` in `{folder}`.")
+                    without.append((run_id, folder))
                     continue
                 repeat = action_repeat_of(env, action_repeat)
                 found.append(load_run(algo, env, run_id, npz, repeat, length))
-            if not found:
+            if not folders:
                 notes.append(f"`{algo}` / `{env}`: no runs under `{log_folder / algo}`.")
+            elif without:  # one note per algorithm and env, naming every run folder without evaluations
+                listed = ", ".join(f"run {run_id} (`{folder}`)" for run_id, folder in without)
+                consequence = "no runs to report" if not found else "those are left out"
+                notes.append(
+                    f"`{algo}` / `{env}`: no `evaluations.npz` in {len(without)} of its {len(folders)} run "
+                    f"folders ({listed}); {consequence}."
+                )
             runs[(algo, env)] = sorted(found, key=lambda r: r.run_id)
     return runs, notes
 
@@ -179,10 +222,6 @@ def format_frames(frames: int) -> str:
     if frames >= 1_000_000:
         return f"{frames / 1_000_000:g}M"
     return f"{frames / 1_000:g}k" if frames >= 1_000 else str(frames)
-
-
-def _mean_std(values: Sequence[float]) -> str:
-    return f"{np.mean(values):.0f} ± {np.std(values):.0f}"
 
 
 class Report:
@@ -234,17 +273,82 @@ class Report:
         return out
 
     def groups(self) -> dict[str, list[str]]:
-        """Table blocks (``medium``/``hard``/``custom``/``fixture``) with their envs, in command-line order."""
+        """Table blocks (keys of :data:`GROUP_TITLES`) with their envs, in command-line order."""
         out: dict[str, list[str]] = {}
         for env in self.envs:
             out.setdefault(task_group(env, self.custom), []).append(env)
         return out
 
+    def our_cells(
+        self, env: str, checkpoint: int, scale=None, digits: int = 0
+    ) -> tuple[list[str], dict[str, float | None]]:
+        """Our algorithms' cells (mean ± std over runs, † when runs are missing) and their means.
+
+        ``scale``: a map applied to each run's value first (Atari: to human-normalised scores).
+        """
+        cells, means = [], {}
+        for algo in self.algos:
+            vals = list(self.values(algo, env, checkpoint).values())
+            if scale is not None:
+                vals = [float(scale(v)) for v in vals]
+            means[algo] = float(np.mean(vals)) if vals else None
+            n_runs = len(self.runs[(algo, env)])
+            cell = f"{np.mean(vals):.{digits}f} ± {np.std(vals):.{digits}f}" if vals else "missing"
+            cells.append(cell + (f" ({len(vals)}/{n_runs} runs) †" if len(vals) < n_runs else ""))
+        return cells, means
+
+    def atari_tables(self, envs: list[str], checkpoint_index: int) -> list[str]:
+        """Two markdown tables: raw scores beside the paper's Random, Human, DER and A-LIX columns, then
+        human-normalised scores beside the paper's, with mean and median rows over the games shown."""
+        refs = list(PAPER_ATARI_SCORES)
+        final = format_frames(ATARI_CHECKPOINTS[-1])
+        ours = [f"{a} (ours)" for a in self.algos]
+        header = ["Random", "Human", *(f"{r} (paper, {final} frames)" for r in refs), *ours]
+        scores = ["| Game | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
+        header = [*(f"{r} (paper)" for r in refs), *ours]
+        hns = ["| Game | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
+        games = [canonical_game(env) for env in envs]
+        our_hns: dict[str, list[float | None]] = {a: [] for a in self.algos}
+        partial = {a: False for a in self.algos}
+        for env, game in zip(envs, games, strict=True):
+            checkpoint = self.checkpoints[env][checkpoint_index]
+            paper = [PAPER_ATARI_SCORES[r][game] for r in refs]
+            raw, _ = self.our_cells(env, checkpoint, digits=1)
+            scores.append(
+                f"| {env} | "
+                + " | ".join(f"{v:g}" for v in (*RANDOM_HUMAN_SCORES[game], *paper))
+                + " | "
+                + " | ".join(raw)
+                + " |"
+            )
+            normalised, means = self.our_cells(
+                env, checkpoint, lambda v, e=env: score_ranges.normalise(e, v), digits=3
+            )
+            for algo in self.algos:
+                our_hns[algo].append(means[algo])
+                partial[algo] |= len(self.values(algo, env, checkpoint)) < len(self.runs[(algo, env)])
+            paper_hns = [f"{float(score_ranges.normalise(env, v)):.3f}" for v in paper]
+            hns.append(f"| {env} | " + " | ".join(paper_hns + normalised) + " |")
+        for row, stat in (("Mean", np.mean), ("Median", np.median)):
+            paper = [
+                hns_mean_median({g: PAPER_ATARI_SCORES[r][g] for g in games})[row == "Median"] for r in refs
+            ]
+            cells = [f"{v:.3f}" for v in paper]
+            for algo in self.algos:
+                values = our_hns[algo]
+                cells.append("n/a" if any(v is None for v in values) else f"{stat(values):.3f}")
+                cells[-1] += " †" if partial[algo] and cells[-1] != "n/a" else ""
+            hns.append(f"| **{row}** | " + " | ".join(cells) + " |")
+        return ["Scores:", "", *scores, "", "Human-normalised scores:", "", *hns]
+
     def task_table(self, envs: list[str], checkpoint_index: int) -> list[str]:
         """Markdown table: rows tasks, columns the references then our algorithms, plus an average row.
 
-        References: the paper's baselines on DMC, the random and scripted policies on the fixtures.
+        References: the paper's baselines on DMC, the random and scripted policies on the fixtures;
+        Atari games get :meth:`atari_tables`.
         """
+        if is_atari(envs[0]):
+            return self.atari_tables(envs, checkpoint_index)
         fixture = is_fixture(envs[0])
         refs = REFERENCE_POLICIES if fixture else ALGORITHMS
         header = [f"{r} policy" if fixture else f"{r} (paper)" for r in refs]
@@ -263,13 +367,11 @@ class Report:
                     entry = PAPER_DMC_RESULTS[ref].get(env, {}).get(ckpts[env])
                 ref_means[ref].append(None if entry is None else entry[0])
                 cells.append("—" if entry is None else f"{entry[0]:.0f} ± {entry[1]:.0f}")
+            ours, means = self.our_cells(env, ckpts[env])
+            cells += ours
             for algo in self.algos:
-                vals = list(self.values(algo, env, ckpts[env]).values())
-                our_means[algo].append(float(np.mean(vals)) if vals else None)
-                n_runs = len(self.runs[(algo, env)])
-                cell = _mean_std(vals) if vals else "missing"
-                partial[algo] |= len(vals) < n_runs
-                cells.append(cell + (f" ({len(vals)}/{n_runs} runs) †" if len(vals) < n_runs else ""))
+                our_means[algo].append(means[algo])
+                partial[algo] |= len(self.values(algo, env, ckpts[env])) < len(self.runs[(algo, env)])
             lines.append(f"| {env} | " + " | ".join(cells) + " |")
         averages = [
             "n/a" if any(m is None for m in means) else f"{np.mean(means):.2f}"
@@ -320,10 +422,14 @@ class Report:
         for group, envs in self.groups().items():
             ckpts = [self.checkpoints[env][stage] for env in envs]
             if len(set(ckpts)) == 1:
-                parts.append(f"{format_frames(ckpts[0])} frames on {group} tasks")
+                parts.append(f"{format_frames(ckpts[0])} frames on {GROUP_TITLES[group]}")
             else:
                 parts += [f"{format_frames(c)} frames on {env}" for env, c in zip(envs, ckpts, strict=True)]
         return f"stage {stage + 1} ({', '.join(parts)})"
+
+    def paper_stages(self) -> bool:
+        """Whether the stages are the paper's DMC ones (50% and 100% of the frames of its tasks)."""
+        return not self.custom and all(task_group(env, False) in ("medium", "hard") for env in self.envs)
 
     def paired(self, x: str, y: str, stage: int) -> tuple[np.ndarray, np.ndarray]:
         """Returns of ``x`` and ``y`` paired by task and run id (the seed) at ``stage``."""
@@ -341,7 +447,9 @@ def _interval(iv: aggregates.Interval) -> str:
     return f"{iv.point:.3f} [{iv.low:.3f}, {iv.high:.3f}]"
 
 
-def plot_aggregates(results: dict[str, dict[str, aggregates.Interval]], path: Path, title: str) -> None:
+def plot_aggregates(
+    results: dict[str, dict[str, aggregates.Interval]], path: Path, title: str, xlabel: str
+) -> None:
     """One panel per aggregate metric: point estimate and bootstrap CI per algorithm."""
     fig, axes = plt.subplots(
         1, len(aggregates.AGGREGATE_METRICS), figsize=(3.2 * 4, 0.6 * len(results) + 1.6)
@@ -354,22 +462,23 @@ def plot_aggregates(results: dict[str, dict[str, aggregates.Interval]], path: Pa
             ax.plot([iv.point], [y], "k|", markersize=14)
         ax.set_yticks(range(len(algos)), algos if ax is axes[0] else [""] * len(algos))
         ax.set_title(name)
-        ax.set_xlabel("normalised score")
+        ax.set_xlabel(xlabel)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
-def plot_profiles(scores: dict[str, np.ndarray], path: Path, title: str, reps: int) -> None:
-    """Score-distribution performance profiles with bootstrap CIs."""
-    taus = np.linspace(0.0, 1.0, 101)
+def plot_profiles(scores: dict[str, np.ndarray], path: Path, title: str, reps: int, xlabel: str) -> None:
+    """Score-distribution performance profiles with bootstrap CIs, over [0, 1] or the scores' range."""
+    values = np.concatenate([m.ravel() for m in scores.values()])
+    taus = np.linspace(min(0.0, float(values.min())), max(1.0, float(values.max())), 101)
     profiles, cis = aggregates.performance_profiles(scores, taus, reps=reps)
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for k, algo in enumerate(scores):
         ax.plot(taus, profiles[algo], color=f"C{k}", label=algo)
         ax.fill_between(taus, cis[algo][0], cis[algo][1], color=f"C{k}", alpha=0.2)
-    ax.set_xlabel(r"normalised score $\tau$")
+    ax.set_xlabel(rf"{xlabel} $\tau$")
     ax.set_ylabel(r"fraction of runs with score $> \tau$")
     ax.set_title(title)
     ax.legend()
@@ -422,11 +531,13 @@ def write_report(
 ) -> Path:
     """Write ``report.md`` and its PNG plots into ``out``; returns the path of ``report.md``.
 
-    ``action_repeat``: for every env; by default 2 on DMC and 1 on the fixtures.
+    ``action_repeat``: for every env; by default 2 on DMC, 4 on Atari and 1 on the fixtures.
     """
     score_ranges.check_supported(list(envs))
     if action_repeat is not None and action_repeat < 1:
         raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
+    if reps < 1:
+        raise ValueError(f"reps (bootstrap resamples) must be >= 1, got {reps}")
     if checkpoints is not None and (not checkpoints or min(checkpoints) <= 0):
         raise ValueError(f"checkpoints must be positive frame counts, got {list(checkpoints)}")
     if len(set(algos)) < len(algos) or not algos or not envs:
@@ -438,13 +549,26 @@ def write_report(
     report = Report(runs, algos, envs, checkpoints)
     missing = notes + report.missing
     fixtures = [env for env in envs if is_fixture(env)]
+    atari = any(is_atari(env) for env in envs)  # then every env is an Atari game (check_supported)
     repeats = sorted({action_repeat_of(env, action_repeat) for env in envs})
     repeat_text = (
         f"{repeats[0]} (action repeat)"
         if len(repeats) == 1
         else f"the action repeat ({DMC_ACTION_REPEAT} on DMC, {FIXTURE_ACTION_REPEAT} on the fixtures)"
     )
-    paper_text = "; paper cells are table `tab:dmc_perf` (10 seeds). " if len(fixtures) < len(envs) else ". "
+    if atari:
+        final = format_frames(ATARI_CHECKPOINTS[-1])
+        paper_text = (
+            "; the paper's columns are table `tab:full_atari_res`: Random, Human, and the final scores "
+            f"(100k agent steps = {final} frames, whatever the checkpoint) of DER and A-LIX (10 seeds). "
+            "Human-normalised score = (score - random) / (human - random); the paper prints mean / median "
+            + ", ".join(f"{a} {m:.3f} / {d:.3f}" for a, (m, d) in PAPER_HNS_MEAN_MEDIAN.items())
+            + " over its 26 games (the rows here are over the games shown). "
+        )
+    elif len(fixtures) < len(envs):
+        paper_text = "; paper cells are table `tab:dmc_perf` (10 seeds). "
+    else:
+        paper_text = ". "
     fixture_text = (
         "Fixture tasks have no paper numbers: their reference columns are the returns of uniform random "
         "actions and of the scripted greedy policy (200 episodes, default env kwargs), and without "
@@ -453,8 +577,9 @@ def write_report(
         else ""
     )
 
+    title = "# Atari 100k evaluation report" if atari else "# DMC evaluation report"
     lines = [
-        "# Evaluation report" if fixtures else "# DMC evaluation report",
+        "# Evaluation report" if fixtures else title,
         "",
         f"Runs from `{log_folder}`; frames = agent steps x {repeat_text}. Our cells are mean ± "
         "std (numpy, ddof=0) over runs of each run's mean evaluation return at the last evaluation at or "
@@ -467,7 +592,8 @@ def write_report(
     for group, group_envs in report.groups().items():
         for stage in range(report.n_stages):
             label = report.frames_label(group_envs, stage)
-            lines += ["", f"### {group.capitalize()} tasks, {label}", ""]
+            title = GROUP_TITLES[group]
+            lines += ["", f"### {title[0].upper()}{title[1:]}, {label}", ""]
             lines += report.task_table(group_envs, stage)
 
     lines += [
@@ -486,7 +612,9 @@ def write_report(
 
     lines += ["", "## Aggregate metrics (rliable)", ""]
     dmc_max, fixture_max = score_ranges.DMC_MAX_RETURN, score_ranges.FIXTURE_EPISODE_LENGTH
-    if not fixtures:
+    if atari:
+        normalisation = "human-normalised score (score - random) / (human - random)"
+    elif not fixtures:
         normalisation = f"return / {dmc_max:g}"
     elif len(fixtures) == len(envs):
         normalisation = (
@@ -502,7 +630,7 @@ def write_report(
         label = report.stage_label(stage)
         scores, ids, stage_notes = report.stage_scores(stage)
         missing += stage_notes
-        lines += ["", f"### {label.capitalize()}", ""]
+        lines += ["", f"### {label[0].upper()}{label[1:]}", ""]
         if not scores:
             lines.append("No algorithm has a run complete on every task; nothing to aggregate.")
             continue
@@ -513,8 +641,9 @@ def write_report(
             row = [_interval(res[m]) for m in aggregates.AGGREGATE_METRICS]
             lines.append(f"| {algo} | {len(ids[algo])} | " + " | ".join(row) + " |")
         agg_png, prof_png = f"aggregates_stage{stage + 1}.png", f"performance_profile_stage{stage + 1}.png"
-        plot_aggregates(results, out / agg_png, label)
-        plot_profiles(scores, out / prof_png, label, reps)
+        xlabel = "human-normalised score" if atari else "normalised score"
+        plot_aggregates(results, out / agg_png, label, xlabel)
+        plot_profiles(scores, out / prof_png, label, reps, xlabel)
         lines += ["", f"![aggregates]({agg_png})", "", f"![performance profile]({prof_png})"]
         pairs = [(x, y) for x in scores for y in scores if x != y]
         if pairs:
@@ -529,6 +658,12 @@ def write_report(
                 w, pv = aggregates.wilcoxon_test(px[None, :], py[None, :])
                 stat, p = f"{w:.1f}", f"{pv:.4g}"
             lines.append(f"| {x} | {y} | {_interval(poi)} | {stat} | {p} | {px.size} |")
+        if report.paper_stages():
+            lines += [
+                "",
+                "The paper's Wilcoxon signed-rank test of A-LIX vs DrQ-v2 (its 15 tasks x 5 seeds, paired by "
+                f"seed) at this stage: p = {PAPER_WILCOXON_P_VALUES[stage]:g}.",
+            ]
 
     plot_learning_curves(report, out / "learning_curves.png")
     lines += ["", "## Learning curves", "", "![learning curves](learning_curves.png)", ""]
@@ -556,11 +691,11 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--log-folder", type=Path, required=True)
     parser.add_argument("--algos", nargs="+", required=True)
-    parser.add_argument("--envs", nargs="+", default=list(MEDIUM_TASKS + HARD_TASKS))
+    parser.add_argument("--envs", nargs="+", default=PAPER_MEDIUM_TASKS + PAPER_HARD_TASKS)
     parser.add_argument("--out", type=Path, default=Path("report"))
     parser.add_argument("--checkpoints", nargs="+", type=_frames, help="frames, e.g. 1e5 2e5 (all envs)")
     parser.add_argument(
-        "--action-repeat", type=int, help="for every env (default: 2 on DMC, 1 on the fixtures)"
+        "--action-repeat", type=int, help="for every env (default: 2 on DMC, 4 on Atari, 1 on the fixtures)"
     )
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0)

@@ -1,24 +1,30 @@
-"""Per-env normalisation of returns for the report: score = return / maximum return, in [0, 1].
+"""Per-env normalisation of returns for the report, by suite.
 
-* ``dmc-*``: the maximum return of every DMC task is 1000 (1000 steps, rewards in [0, 1]).
-* fixtures (``pixel-reach``, ``pixel-reach-discrete``, :mod:`sb3_alix.envs.fixtures`): rewards are
-  in (0, 1] per step and episodes always last ``episode_length`` steps (default 50, never
-  terminated), so the maximum return is 50. As for DMC, the score is the mean per-step reward and 1
-  is the optimum; the optimality gap's threshold 1 keeps its meaning. The runs' ``ep_lengths``
-  must be 50 (the report checks it), else the range would be wrong.
+* ``dmc-*``: score = return / 1000, the maximum return of every DMC task (1000 steps, rewards in
+  [0, 1]); 1 is the optimum.
+* fixtures (``pixel-reach``, ``pixel-reach-discrete``, :mod:`sb3_alix.envs.fixtures`): score =
+  return / 50. Rewards are in (0, 1] per step and episodes always last ``episode_length`` steps
+  (default 50, never terminated), so as for DMC the score is the mean per-step reward and 1 is the
+  optimum; the optimality gap's threshold 1 keeps its meaning. The runs' ``ep_lengths`` must be 50
+  (the report checks it), else the range would be wrong.
+* ``atari100k-*``: the human-normalised score ``(score - random) / (human - random)``
+  (:mod:`sb3_alix.evaluation.atari_scores`); 1 is the human level, which scores may exceed.
 
-A random-to-scripted range (like Atari's human-normalised score) was not used: the scripted greedy
-policy is not optimal (the discrete agent can only get within 0.11 of the goal), so scores above 1
-would be possible, and the random return depends on ``env_kwargs`` such as ``random_goal``. The
-measured random and scripted returns are kept as reference columns instead
+The fixtures do not use a random-to-scripted range (like Atari's human-normalised score): the
+scripted greedy policy is not optimal (the discrete agent can only get within 0.11 of the goal), so
+scores above 1 would be possible, and the random return depends on ``env_kwargs`` such as
+``random_goal``. The measured random and scripted returns are kept as reference columns instead
 (:data:`FIXTURE_REFERENCES`, from :class:`sb3_alix.envs.fixtures.PixelReachEnv`'s docstring).
+
+One report covers one kind of score: Atari games are not mixed with DMC tasks or the fixtures.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from sb3_alix.envs.registration import FIXTURE_TASKS
+from sb3_alix.envs.registration import ATARI100K_TASKS, FIXTURE_TASKS
+from sb3_alix.evaluation.atari_scores import human_normalized
 
 DMC_MAX_RETURN = 1000.0
 FIXTURE_EPISODE_LENGTH = 50
@@ -35,22 +41,32 @@ def is_fixture(env: str) -> bool:
     return env in FIXTURE_TASKS
 
 
+def is_atari(env: str) -> bool:
+    return env in ATARI100K_TASKS
+
+
 def check_supported(envs: list[str]) -> None:
-    """Raise ValueError naming the envs the report cannot normalise (neither ``dmc-*`` nor a fixture)."""
-    bad = [env for env in envs if not (env.startswith("dmc-") or is_fixture(env))]
+    """Raise ValueError naming the envs the report cannot normalise, or a mix of Atari and other envs."""
+    bad = [env for env in envs if not (env.startswith("dmc-") or is_fixture(env) or is_atari(env))]
     if bad:
         raise ValueError(
-            f"the report normalises DMC returns (return / {DMC_MAX_RETURN:g}) and the fixtures "
-            f"{', '.join(FIXTURE_TASKS)} (return / {FIXTURE_EPISODE_LENGTH}) only; got {bad}"
+            f"the report normalises DMC returns (return / {DMC_MAX_RETURN:g}), the fixtures "
+            f"{', '.join(FIXTURE_TASKS)} (return / {FIXTURE_EPISODE_LENGTH}) and atari100k-<game> scores "
+            f"(human-normalised) only; got {bad}"
+        )
+    atari = [env for env in envs if is_atari(env)]
+    if atari and len(atari) < len(envs):
+        others = [env for env in envs if not is_atari(env)]
+        raise ValueError(
+            f"one report normalises one kind of score: Atari games {atari} (human-normalised) cannot be "
+            f"aggregated with {others} (return / maximum return); report them separately"
         )
 
 
-def max_return(env: str) -> float:
-    """The return that maps to normalised score 1."""
-    check_supported([env])
-    return float(FIXTURE_EPISODE_LENGTH) if is_fixture(env) else DMC_MAX_RETURN
-
-
 def normalise(env: str, returns: np.ndarray | float) -> np.ndarray:
-    """Normalised score of ``env``'s returns: return / :func:`max_return`."""
-    return np.asarray(returns, dtype=np.float64) / max_return(env)
+    """Normalised score of ``env``'s returns (module docstring)."""
+    check_supported([env])
+    returns = np.asarray(returns, dtype=np.float64)
+    if is_atari(env):
+        return np.asarray(human_normalized(env, returns), dtype=np.float64)
+    return returns / (float(FIXTURE_EPISODE_LENGTH) if is_fixture(env) else DMC_MAX_RETURN)
