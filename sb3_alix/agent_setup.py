@@ -1,5 +1,6 @@
 """Pieces shared by our off-policy agents (TD3ALIX, DQNALIX): the encoder's regulariser choice,
-the default frame-deduplicating n-step replay buffer, and the A-LIX logging.
+the default frame-deduplicating n-step replay buffer, the A-LIX logging, and the n-step bootstrapped
+TD target that every critic in this package (and every diagnostics adapter) builds its target with.
 """
 
 from __future__ import annotations
@@ -9,11 +10,24 @@ import warnings
 from collections.abc import Iterator
 from typing import Any
 
+import torch as th
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
 from sb3_alix.extractors import ALIXCnn
+
+
+def bootstrapped_target(
+    rewards: th.Tensor, dones: th.Tensor, discounts: th.Tensor | float, next_value: th.Tensor
+) -> th.Tensor:
+    """The n-step TD target ``R + (1 - d) * gamma^m * V(s')`` (paper section 2, eq. 1 with n-step returns).
+
+    :param rewards: ``(B, 1)`` n-step discounted reward sums; :param dones: ``(B, 1)`` 1 where the window
+        ends in a termination; :param discounts: ``(B, 1)`` ``gamma^m`` of each window (or one float);
+    :param next_value: ``(B, 1)`` values of the next state, or ``(B, N)`` / ``(1, N)`` atoms (C51).
+    """
+    return rewards + (1 - dones) * discounts * next_value
 
 
 def with_regularizer(

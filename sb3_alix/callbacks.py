@@ -1,14 +1,16 @@
 """``ALIXDiagnosticsCallback``: the paper's analysis (section 3, appendices B and F) during ``learn()``.
 
 Every ``freq`` calls it measures, on one fixed batch of stored transitions, the quantities of
-:mod:`sb3_alix.diagnostics` and records them under ``diagnostics/`` in the SB3 logger (so
-TensorBoard gets them); see ``docs/diagnostics.md`` for the keys. It never changes training:
-no parameter ``.grad`` is written (gradients are taken with ``torch.autograd.grad`` w.r.t. the
-feature map and the input only), ``S`` never moves (:func:`~sb3_alix.layers.dual_updates_paused`),
-the global numpy and torch RNG states are restored, and so is every module's train/eval mode.
+:class:`sb3_alix.diagnostics.CriticMeasurement` (the same measurement as the offline experiment's)
+and records them under ``diagnostics/`` in the SB3 logger (so TensorBoard gets them); see
+``docs/diagnostics.md`` for the keys. It never changes training (see ``CriticMeasurement``).
 
-Algorithm families plug in through a :class:`DiagnosticsAdapter`: TD3ALIX, stock SB3 SAC/TD3 and
-DQN whose (critic's / Q-network's) features extractor is an :class:`~sb3_alix.extractors.ALIXCnn`.
+Algorithm families plug in through a :class:`DiagnosticsAdapter` (the
+:class:`~sb3_alix.diagnostics.Critic` interface): our agents through their own critic methods
+(:class:`TD3ALIXAdapter`, :class:`DQNALIXAdapter`); stock SB3 / sb3-contrib algorithms whose
+critic's / Q-network's features extractor is an :class:`~sb3_alix.extractors.ALIXCnn` through one
+adapter per family, the only place that knows their internals (:class:`ContinuousCriticAdapter`:
+SAC, TD3, DDPG, TQC; :class:`DiscreteQAdapter`: DQN, QR-DQN).
 """
 
 from __future__ import annotations
@@ -23,38 +25,30 @@ from typing import Any
 import numpy as np
 import torch as th
 import torch.nn.functional as F
+from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Image
-from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from torch import nn
 
+from sb3_alix.agent_setup import bootstrapped_target
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
-from sb3_alix.diagnostics import (
-    SelfOverfittingDetector,
-    channel_grid,
-    discounted_returns,
-    encoder_jacobian_frobenius,
-    pearson,
-    q_stats,
-    td_loss_split,
-)
+from sb3_alix.diagnostics import CriticMeasurement, SelfOverfittingDetector, discounted_returns
+from sb3_alix.dqn_alix import DQNALIX
 from sb3_alix.extractors import ALIXCnn
-from sb3_alix.layers import dual_updates_paused, nd_score, regularization
 from sb3_alix.td3_alix import TD3ALIX
-from sb3_alix.td3_alix.policies import clipped_noisy_action
 
 __all__ = [
     "ADAPTERS",
     "ALIXDiagnosticsCallback",
     "ContinuousCriticAdapter",
-    "DQNAdapter",
+    "DQNALIXAdapter",
     "DiagnosticsAdapter",
-    "SACAdapter",
+    "DiscreteQAdapter",
     "SelfOverfittingWarning",
     "TD3ALIXAdapter",
-    "TD3Adapter",
     "adapter_for",
     "candidate_transitions",
     "check_buffer",
@@ -69,11 +63,11 @@ class SelfOverfittingWarning(UserWarning):
 
 
 # --------------------------------------------------------------------------------------------
-# Adapters: where each algorithm family keeps its encoder, Q-values and TD targets
+# Adapters: the Critic interface of each algorithm family
 # --------------------------------------------------------------------------------------------
 class DiagnosticsAdapter(abc.ABC):
-    """How one algorithm family exposes what the diagnostics need. Q-values are computed from the
-    encoder's *features* so the callback can take gradients w.r.t. the final feature map."""
+    """One algorithm family as a :class:`~sb3_alix.diagnostics.Critic`: its encoder, its critic's
+    outputs from the encoder's *features*, its TD target and its training loss."""
 
     def __init__(self, model: BaseAlgorithm) -> None:
         self.model = model
@@ -84,33 +78,40 @@ class DiagnosticsAdapter(abc.ABC):
         """Whether this adapter handles ``model``."""
 
     @property
+    def module(self) -> nn.Module:
+        """Every network of the model (its modes are saved, set and restored around a measurement)."""
+        return self.model.policy
+
+    @property
     @abc.abstractmethod
     def encoder(self) -> ALIXCnn:
         """The encoder trained by the TD loss."""
 
     @abc.abstractmethod
-    def q_values(self, features: th.Tensor, actions: th.Tensor) -> list[th.Tensor]:
-        """Q of the stored actions, one ``(B, 1)`` tensor per head (the first is reported)."""
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> Any:
+        """The critic's outputs at the stored actions."""
+
+    def q_values(self, outputs: Any) -> list[th.Tensor]:
+        """Q of the stored actions, one ``(B, 1)`` tensor per head (default: the outputs are that)."""
+        return list(outputs)
 
     @abc.abstractmethod
-    def td_target(self, batch: ReplayBufferSamples, discounts: th.Tensor | float) -> th.Tensor:
-        """The training TD target ``(B, 1)`` (called under ``no_grad``, global RNG forked)."""
+    def td_target(self, batch: ReplayBufferSamples) -> Any:
+        """The training TD target (called under ``no_grad``, global RNG forked)."""
 
-    def td_loss(self, qs: list[th.Tensor], target: th.Tensor) -> th.Tensor:
-        """The critic loss whose gradient at the feature map is measured (default: sum of MSEs)."""
-        return sum(F.mse_loss(q, target) for q in qs)  # type: ignore[return-value]
+    def target_values(self, target: Any) -> th.Tensor:
+        """The scalar target ``(B, 1)`` (default: the target is that)."""
+        return target
 
-    def preprocess(self, obs: th.Tensor) -> th.Tensor:
-        policy = self.model.policy
-        return preprocess_obs(obs, self.model.observation_space, normalize_images=policy.normalize_images)
-
-    def features(self, feature_maps: th.Tensor) -> th.Tensor:
-        """The encoder's output from its final conv map (``ALIXCnn.forward`` after ``feature_maps``)."""
-        return self.encoder.trunk(feature_maps.flatten(1))
+    @abc.abstractmethod
+    def td_loss(self, outputs: Any, target: Any) -> th.Tensor:
+        """The training loss whose gradient at the feature map is measured."""
 
 
 class TD3ALIXAdapter(DiagnosticsAdapter):
-    """:class:`~sb3_alix.td3_alix.TD3ALIX` and its variants (one encoder, DrQ-v2 critic)."""
+    """:class:`~sb3_alix.td3_alix.TD3ALIX` and its variants, through their critic methods."""
+
+    model: TD3ALIX
 
     @classmethod
     def matches(cls, model: BaseAlgorithm) -> bool:
@@ -120,20 +121,59 @@ class TD3ALIXAdapter(DiagnosticsAdapter):
     def encoder(self) -> ALIXCnn:
         return self.model.encoder
 
-    def q_values(self, features: th.Tensor, actions: th.Tensor) -> list[th.Tensor]:
-        return list(self.model.critic(features, actions))
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        return self.model.q_values(features, actions)
 
-    def td_target(self, batch: ReplayBufferSamples, discounts: th.Tensor | float) -> th.Tensor:
-        model = self.model
-        next_features = model.policy.encode(batch.next_observations)
-        mean = model.actor(next_features)
-        next_actions = clipped_noisy_action(mean, model.policy.exploration_std, model.std_clip)
-        next_q = th.min(*model.critic_target(next_features, next_actions))
-        return batch.rewards + (1 - batch.dones) * discounts * next_q
+    def td_target(self, batch: ReplayBufferSamples) -> th.Tensor:
+        return self.model.td_target(batch)
+
+    def td_loss(self, outputs: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
+        return self.model.critic_loss(outputs, target)
+
+
+class DQNALIXAdapter(DiagnosticsAdapter):
+    """:class:`~sb3_alix.dqn_alix.DQNALIX` and :class:`~sb3_alix.dqn_alix.DER` (C51, noisy nets in
+    eval mode, i.e. their mean weights, dueling), through their critic methods. Q is the expected Q
+    of the taken action, the target the mean of C51's projected target distribution; the loss is
+    the unweighted mean of the training's per-sample losses."""
+
+    model: DQNALIX
+
+    @classmethod
+    def matches(cls, model: BaseAlgorithm) -> bool:
+        return isinstance(model, DQNALIX)
+
+    @property
+    def encoder(self) -> ALIXCnn:
+        return self.model.encoder
+
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return self.model.q_outputs(features, actions)
+
+    def q_values(self, outputs: th.Tensor) -> list[th.Tensor]:
+        return [self.model.expected_q(outputs)]
+
+    def td_target(self, batch: ReplayBufferSamples) -> th.Tensor:
+        return self.model.td_target(batch)
+
+    def target_values(self, target: th.Tensor) -> th.Tensor:
+        return self.model.target_value(target)
+
+    def td_loss(self, outputs: th.Tensor, target: th.Tensor) -> th.Tensor:
+        return self.model.critic_loss(outputs, target).mean()
+
+
+def _discounts(model: BaseAlgorithm, batch: ReplayBufferSamples) -> th.Tensor | float:
+    return batch.discounts if batch.discounts is not None else model.gamma
 
 
 class ContinuousCriticAdapter(DiagnosticsAdapter):
-    """Stock SB3 actor-critics whose ``critic.features_extractor`` is an ``ALIXCnn``."""
+    """Stock SB3 ``SAC``, ``TD3``, ``DDPG`` and sb3-contrib ``TQC`` whose ``critic.features_extractor``
+    is an ``ALIXCnn``: their ``train()``'s target and critic loss restated. SAC and TQC bootstrap the
+    soft value with the current entropy coefficient, TD3/DDPG smooth the target policy with clipped
+    noise; TQC's critics output quantiles (Q: their mean; target: the sorted next quantiles without
+    the top ``top_quantiles_to_drop_per_net`` per net; loss: quantile Huber); SAC's loss is half
+    the sum of the heads' MSEs, TD3's the sum."""
 
     @classmethod
     def matches(cls, model: BaseAlgorithm) -> bool:
@@ -146,76 +186,120 @@ class ContinuousCriticAdapter(DiagnosticsAdapter):
     def encoder(self) -> ALIXCnn:
         return self.model.critic.features_extractor
 
-    def q_values(self, features: th.Tensor, actions: th.Tensor) -> list[th.Tensor]:
+    @property
+    def quantiles(self) -> bool:
+        return hasattr(self.model.critic, "quantiles_total")
+
+    @property
+    def soft(self) -> bool:
+        return hasattr(self.model, "ent_coef_tensor") or hasattr(self.model, "log_ent_coef")
+
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> Any:
         h = th.cat([features, actions], dim=1)
-        return [q_net(h) for q_net in self.model.critic.q_networks]
+        heads = [q_net(h) for q_net in self.model.critic.q_networks]
+        return th.stack(heads, dim=1) if self.quantiles else heads
 
-    def _bootstrap(self, batch: ReplayBufferSamples, next_actions: th.Tensor) -> th.Tensor:
-        next_q = th.cat(self.model.critic_target(batch.next_observations, next_actions), dim=1)
-        return th.min(next_q, dim=1, keepdim=True).values
+    def q_values(self, outputs: Any) -> list[th.Tensor]:
+        if self.quantiles:
+            return [outputs[:, i].mean(1, keepdim=True) for i in range(outputs.shape[1])]
+        return list(outputs)
+
+    def td_target(self, batch: ReplayBufferSamples) -> th.Tensor:
+        model, next_obs = self.model, batch.next_observations
+        if self.soft:
+            log_coef = getattr(model, "log_ent_coef", None)
+            ent_coef = th.exp(log_coef.detach()) if log_coef is not None else model.ent_coef_tensor
+            next_actions, next_log_prob = model.actor.action_log_prob(next_obs)
+        else:
+            noise = th.randn_like(batch.actions) * model.target_policy_noise
+            noise = noise.clamp(-model.target_noise_clip, model.target_noise_clip)
+            next_actions = (model.actor_target(next_obs) + noise).clamp(-1, 1)
+        next_q = model.critic_target(next_obs, next_actions)
+        if self.quantiles:
+            critic = model.critic
+            kept = critic.quantiles_total - model.top_quantiles_to_drop_per_net * critic.n_critics
+            next_value = th.sort(next_q.reshape(next_q.shape[0], -1)).values[:, :kept]
+        else:
+            next_value = th.min(th.cat(next_q, dim=1), dim=1, keepdim=True).values
+        if self.soft:
+            next_value = next_value - ent_coef * next_log_prob.reshape(-1, 1)
+        target = bootstrapped_target(batch.rewards, batch.dones, _discounts(model, batch), next_value)
+        return target.unsqueeze(1) if self.quantiles else target
+
+    def target_values(self, target: th.Tensor) -> th.Tensor:
+        return target.squeeze(1).mean(1, keepdim=True) if self.quantiles else target
+
+    def td_loss(self, outputs: Any, target: th.Tensor) -> th.Tensor:
+        if self.quantiles:
+            return quantile_huber_loss(outputs, target, sum_over_quantiles=False)
+        loss = sum(F.mse_loss(q, target) for q in outputs)
+        return 0.5 * loss if self.soft else loss  # type: ignore[return-value]
 
 
-class SACAdapter(ContinuousCriticAdapter):
-    """SB3 ``SAC``: soft target with the current entropy coefficient."""
+class DiscreteQAdapter(DiagnosticsAdapter):
+    """Stock SB3 ``DQN`` (``q_net``: features extractor ``ALIXCnn``, head ``q_net.q_net``; target the
+    target net's max; Huber loss) and sb3-contrib ``QR-DQN`` (``quantile_net``, head
+    ``quantile_net.quantile_net``; Q the mean of the action's quantiles; target the target net's
+    quantiles at its greedy action; quantile Huber loss summed over quantiles)."""
 
     @classmethod
     def matches(cls, model: BaseAlgorithm) -> bool:
-        return super().matches(model) and hasattr(model, "log_ent_coef")
+        for name in ("q_net", "quantile_net"):
+            net = getattr(model, name, None)
+            if hasattr(model, f"{name}_target") and isinstance(
+                getattr(net, "features_extractor", None), ALIXCnn
+            ):
+                return True
+        return False
 
-    def td_target(self, batch: ReplayBufferSamples, discounts: th.Tensor | float) -> th.Tensor:
-        model = self.model
-        log_coef = getattr(model, "log_ent_coef", None)
-        ent_coef = th.exp(log_coef.detach()) if log_coef is not None else model.ent_coef_tensor
-        next_actions, next_log_prob = model.actor.action_log_prob(batch.next_observations)
-        next_q = self._bootstrap(batch, next_actions) - ent_coef * next_log_prob.reshape(-1, 1)
-        return batch.rewards + (1 - batch.dones) * discounts * next_q
+    @property
+    def quantiles(self) -> bool:
+        return hasattr(self.model, "quantile_net")
 
-    def td_loss(self, qs: list[th.Tensor], target: th.Tensor) -> th.Tensor:
-        return 0.5 * super().td_loss(qs, target)
-
-
-class TD3Adapter(ContinuousCriticAdapter):
-    """SB3 ``TD3``/``DDPG``: target policy smoothing with clipped noise."""
-
-    @classmethod
-    def matches(cls, model: BaseAlgorithm) -> bool:
-        return super().matches(model) and hasattr(model, "actor_target")
-
-    def td_target(self, batch: ReplayBufferSamples, discounts: th.Tensor | float) -> th.Tensor:
-        model = self.model
-        noise = th.randn_like(batch.actions) * model.target_policy_noise
-        noise = noise.clamp(-model.target_noise_clip, model.target_noise_clip)
-        next_actions = (model.actor_target(batch.next_observations) + noise).clamp(-1, 1)
-        return batch.rewards + (1 - batch.dones) * discounts * self._bootstrap(batch, next_actions)
-
-
-class DQNAdapter(DiagnosticsAdapter):
-    """SB3 ``DQN``-like: ``q_net`` (features extractor ``ALIXCnn``, head ``q_net.q_net``) and
-    ``q_net_target``; Huber loss. An algorithm with ``model.encoder`` uses that as the encoder."""
-
-    @classmethod
-    def matches(cls, model: BaseAlgorithm) -> bool:
-        q_net = getattr(model, "q_net", None)
-        return hasattr(model, "q_net_target") and isinstance(
-            getattr(model, "encoder", getattr(q_net, "features_extractor", None)), ALIXCnn
-        )
+    @property
+    def net(self) -> nn.Module:
+        return self.model.quantile_net if self.quantiles else self.model.q_net
 
     @property
     def encoder(self) -> ALIXCnn:
-        return getattr(self.model, "encoder", None) or self.model.q_net.features_extractor
+        return self.net.features_extractor
 
-    def q_values(self, features: th.Tensor, actions: th.Tensor) -> list[th.Tensor]:
-        return [self.model.q_net.q_net(features).gather(1, actions.long())]
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        if not self.quantiles:
+            return self.model.q_net.q_net(features).gather(1, actions.long())
+        n_quantiles = self.model.n_quantiles
+        quantiles = self.net.quantile_net(features).view(-1, n_quantiles, int(self.model.action_space.n))
+        index = actions[..., None].long().expand(-1, n_quantiles, 1)
+        return quantiles.gather(2, index).squeeze(2)
 
-    def td_target(self, batch: ReplayBufferSamples, discounts: th.Tensor | float) -> th.Tensor:
-        next_q = self.model.q_net_target(batch.next_observations).max(dim=1, keepdim=True).values
-        return batch.rewards + (1 - batch.dones) * discounts * next_q
+    def q_values(self, outputs: th.Tensor) -> list[th.Tensor]:
+        return [outputs.mean(1, keepdim=True)]
 
-    def td_loss(self, qs: list[th.Tensor], target: th.Tensor) -> th.Tensor:
-        return F.smooth_l1_loss(qs[0], target)
+    def td_target(self, batch: ReplayBufferSamples) -> th.Tensor:
+        model, next_obs = self.model, batch.next_observations
+        if self.quantiles:
+            next_quantiles = model.quantile_net_target(next_obs)
+            greedy = next_quantiles.mean(1, keepdim=True).argmax(2, keepdim=True)
+            next_value = next_quantiles.gather(2, greedy.expand(-1, model.n_quantiles, 1)).squeeze(2)
+        else:
+            next_value = model.q_net_target(next_obs).max(dim=1).values.reshape(-1, 1)
+        return bootstrapped_target(batch.rewards, batch.dones, _discounts(model, batch), next_value)
+
+    def target_values(self, target: th.Tensor) -> th.Tensor:
+        return target.mean(1, keepdim=True)
+
+    def td_loss(self, outputs: th.Tensor, target: th.Tensor) -> th.Tensor:
+        if self.quantiles:
+            return quantile_huber_loss(outputs, target, sum_over_quantiles=True)
+        return F.smooth_l1_loss(outputs, target)
 
 
-ADAPTERS: list[type[DiagnosticsAdapter]] = [TD3ALIXAdapter, TD3Adapter, SACAdapter, DQNAdapter]
+ADAPTERS: list[type[DiagnosticsAdapter]] = [
+    TD3ALIXAdapter,
+    DQNALIXAdapter,
+    ContinuousCriticAdapter,
+    DiscreteQAdapter,
+]
 """Tried in order by :func:`adapter_for`; insert a new family's adapter here (or pass it)."""
 
 
@@ -225,8 +309,9 @@ def adapter_for(model: BaseAlgorithm) -> DiagnosticsAdapter:
         if cls.matches(model):
             return cls(model)
     raise ValueError(
-        f"no diagnostics adapter for {type(model).__name__}: it needs an ALIXCnn encoder (TD3ALIX, or SAC/"
-        f"TD3/DQN with features_extractor_class=ALIXCnn); pass adapter=<DiagnosticsAdapter subclass>"
+        f"no diagnostics adapter for {type(model).__name__}: it needs an ALIXCnn encoder (TD3ALIX, DQNALIX, "
+        f"or SAC/TD3/DDPG/TQC/DQN/QR-DQN with features_extractor_class=ALIXCnn); pass "
+        f"adapter=<DiagnosticsAdapter subclass>"
     )
 
 
@@ -311,8 +396,9 @@ class ALIXDiagnosticsCallback(BaseCallback):
     :param target_threshold: self-overfitting needs Pearson(Q, target) above this (0.95) ...
     :param mc_threshold: ... and Pearson(Q, MC) below this (0.5) ...
     :param patience: ... for this many consecutive measurements (3).
-    :param regularize: measure with the encoder's regulariser active (LIX / shifts, as training
-        sees it) instead of off (default: the network's deterministic function).
+    :param regularize: take the TD loss's gradient (ND, feature/gradient images) through the final
+        map with the encoder's regulariser active (LIX / shifts, as training back-propagates through
+        it) instead of off; Q-values, targets and the Jacobian are always the deterministic network's.
     :param seed: seeds the batch choice, the Hutchinson probes and the target noise of each call.
     :param adapter: a :class:`DiagnosticsAdapter` subclass (default: :func:`adapter_for`).
     """
@@ -350,11 +436,17 @@ class ALIXDiagnosticsCallback(BaseCallback):
         self.detector = SelfOverfittingDetector(target_threshold, mc_threshold, patience)
         self.regularize, self.seed, self.adapter_class = regularize, seed, adapter
         self.adapter: DiagnosticsAdapter | None = None
-        self.batch: ReplayBufferSamples | None = None
-        self.batch_mc_returns: np.ndarray | None = None
-        self.n_measurements = 0
+        self.measurement: CriticMeasurement | None = None
         self.warned = False
-        self._grad_ema: th.Tensor | None = None
+
+    @property
+    def batch(self) -> ReplayBufferSamples | None:
+        """The fixed batch (``None`` until the buffer holds enough completed episodes)."""
+        return None if self.measurement is None else self.measurement.batch
+
+    @property
+    def n_measurements(self) -> int:
+        return 0 if self.measurement is None else self.measurement.n_measurements
 
     def _init_callback(self) -> None:
         self.adapter = self.adapter_class(self.model) if self.adapter_class else adapter_for(self.model)
@@ -372,37 +464,28 @@ class ALIXDiagnosticsCallback(BaseCallback):
             return False
         pick = np.sort(np.random.default_rng(self.seed).choice(slots.size, self.batch_size, replace=False))
         samples = gather_transitions(buffer, slots[pick], envs[pick], env=self.model.get_vec_normalize_env())
-        self.batch = ReplayBufferSamples(*(None if t is None else t.clone() for t in samples))
-        self.batch_mc_returns = returns[pick]
+        self.measurement = CriticMeasurement(
+            ReplayBufferSamples(*(None if t is None else t.clone() for t in samples)),
+            returns[pick],
+            ema_decay=self.ema_decay,
+            jacobian_batch_size=self.jacobian_batch_size,
+            jacobian_probes=self.jacobian_probes,
+            n_image_channels=self.n_image_channels,
+            regularize=self.regularize,
+            seed=self.seed,
+        )
         return True
 
-    @contextlib.contextmanager
-    def _isolated(self) -> Iterator[None]:
-        """Eval mode everywhere, regularisers forced, S frozen, global torch RNG forked and seeded."""
-        policy = self.model.policy
-        modes = [(m, m.training) for m in policy.modules()]
-        device = self.model.device
-        cuda = [device.index or 0] if device.type == "cuda" else []
-        try:
-            with th.random.fork_rng(devices=cuda), regularization(policy, self.regularize):
-                th.default_generator.manual_seed(self.seed + self.n_measurements)
-                if cuda:
-                    th.cuda.manual_seed(self.seed + self.n_measurements)
-                policy.train(False)
-                with dual_updates_paused():
-                    yield
-        finally:
-            for module, mode in modes:
-                module.training = mode
-
     def measure(self) -> dict[str, float] | None:
-        """Measure now and record under ``diagnostics/``; ``None`` while the buffer lacks data."""
-        if self.batch is None and not self._select_batch():
+        """Measure now and record under ``diagnostics/``; ``None`` while the buffer lacks data.
+
+        Scalars go through ``logger.record_mean``: when several measurements fall between two log
+        dumps, the dump holds their mean (no measurement is lost); images keep the latest.
+        """
+        if self.measurement is None and not self._select_batch():
             return None
         begin = time.perf_counter()
-        with self._isolated():
-            scalars, images = self._compute()
-        self.n_measurements += 1
+        scalars, images = self._compute()
         flag = self.detector.update(scalars["pearson_q_target"], scalars["pearson_q_mc"])
         scalars["self_overfitting"] = float(flag)
         if flag and not self.warned:
@@ -416,47 +499,11 @@ class ALIXDiagnosticsCallback(BaseCallback):
             )
         scalars["seconds"] = time.perf_counter() - begin
         for key, value in scalars.items():
-            self.logger.record(f"diagnostics/{key}", value)
+            self.logger.record_mean(f"diagnostics/{key}", value)
         for key, grid in images.items():
             self.logger.record(f"diagnostics/{key}", Image(grid, "HW"), exclude=IMAGE_EXCLUDE)
         return scalars
 
     def _compute(self) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-        adapter, batch = self.adapter, self.batch
-        encoder = adapter.encoder
-        discounts = batch.discounts if batch.discounts is not None else self.model.gamma
-        with th.no_grad():
-            maps = encoder.feature_maps(adapter.preprocess(batch.observations))
-            target = adapter.td_target(batch, discounts)
-        maps = maps.detach().requires_grad_(True)
-        with th.enable_grad():
-            qs = adapter.q_values(adapter.features(maps), batch.actions)
-            (grad,) = th.autograd.grad(adapter.td_loss(qs, target), maps)
-        qs = [q.detach() for q in qs]
-        mean_grad = grad.mean(0)
-        self._grad_ema = (
-            mean_grad
-            if self._grad_ema is None
-            else self.ema_decay * self._grad_ema + (1 - self.ema_decay) * mean_grad
-        )
-        scalars: dict[str, float] = {}
-        for form in ("released", "paper"):
-            scalars[f"nd_instant_{form}"] = nd_score(grad, form).item()
-            scalars[f"nd_accumulated_{form}"] = nd_score(self._grad_ema[None], form).item()
-        # the paper form divides by the squared centre: meaningless on ReLU maps full of zeros
-        scalars["nd_features_released"] = nd_score(maps.detach(), "released").item()
-        scalars["pearson_q_target"] = pearson(qs[0], target)
-        scalars["pearson_q_mc"] = pearson(qs[0], self.batch_mc_returns)
-        zero, nonzero = td_loss_split(th.cat(qs, dim=1), target, batch.rewards)
-        scalars["td_loss_zero_reward"], scalars["td_loss_nonzero_reward"] = zero, nonzero
-        scalars["q_mean"], scalars["q_std"] = q_stats(qs[0])
-        probes = th.Generator(device=self.model.device).manual_seed(self.seed)
-        jac_obs = adapter.preprocess(batch.observations[: self.jacobian_batch_size])
-        scalars["jacobian_frobenius"] = encoder_jacobian_frobenius(
-            encoder.feature_maps, jac_obs, self.jacobian_probes, probes
-        )
-        images = {
-            "feature_maps": channel_grid(maps[0].detach(), self.n_image_channels),
-            "gradient_maps": channel_grid(grad[0], self.n_image_channels),
-        }
-        return scalars, images
+        result = self.measurement.measure(self.adapter)
+        return dict(result.scalars), result.images

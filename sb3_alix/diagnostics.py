@@ -1,6 +1,10 @@
-"""Pure measurement functions of the paper's analysis (section 3, appendices B and F).
+"""The measurements of the paper's analysis (section 3, appendices B and F), in one place.
 
-Nothing here reads a model, a buffer or a logger; :mod:`sb3_alix.callbacks` wires them to SB3.
+:class:`CriticMeasurement` measures one critic on one fixed batch; both the online
+:class:`~sb3_alix.callbacks.ALIXDiagnosticsCallback` and the offline experiment
+(:mod:`sb3_alix.analysis.offline`) use it, with the same keys (docs/diagnostics.md). It reads the
+critic through the small :class:`Critic` interface (the callback's adapters, the offline agent) and
+never a replay buffer or a logger. The rest are pure functions:
 
 * :func:`pearson` -- Pearson correlation of Q-values with their TD targets or Monte-Carlo returns
   (section 3.1, fig. "Q-values Pearson correlation"; appendix B for the online runs).
@@ -15,14 +19,23 @@ Nothing here reads a model, a buffer or a logger; :mod:`sb3_alix.callbacks` wire
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import torch as th
+from torch import nn
+
+from sb3_alix.extractors import ALIXCnn
+from sb3_alix.layers import dual_updates_paused, nd_score, regularization
 
 __all__ = [
+    "Critic",
+    "CriticMeasurement",
+    "Measurement",
     "SelfOverfittingDetector",
     "channel_grid",
     "discounted_returns",
@@ -200,3 +213,197 @@ def _as_float64(a: th.Tensor | np.ndarray) -> np.ndarray:
     if isinstance(a, th.Tensor):
         a = a.detach().cpu().numpy()
     return np.asarray(a, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# One critic on one fixed batch
+# --------------------------------------------------------------------------------------------
+class Critic(Protocol):
+    """What :class:`CriticMeasurement` needs of one critic; the Q-values are computed from the
+    encoder's features so that gradients can be taken w.r.t. its final feature map.
+
+    ``module`` holds every network of the agent (its train/eval modes are saved and restored, its
+    regularisers forced); ``encoder`` is the :class:`~sb3_alix.extractors.ALIXCnn` the TD loss trains
+    (``None`` for an agent on states, whose features are the observations).
+    """
+
+    module: nn.Module
+    encoder: ALIXCnn | None
+
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> Any:
+        """The critic's outputs at the stored actions (what :meth:`td_loss` takes)."""
+
+    def q_values(self, outputs: Any) -> list[th.Tensor]:
+        """Q of the stored actions from :meth:`outputs`, one ``(B, 1)`` tensor per head."""
+
+    def td_target(self, batch: Any) -> Any:
+        """The training target of ``batch`` (called under ``no_grad``, regularisers off)."""
+
+    def target_values(self, target: Any) -> th.Tensor:
+        """The scalar target ``(B, 1)`` of :meth:`td_target`'s target."""
+
+    def td_loss(self, outputs: Any, target: Any) -> th.Tensor:
+        """The training loss (a scalar) whose gradient at the final feature map is measured."""
+
+
+class Measurement(NamedTuple):
+    """One measurement: the scalars (keys of docs/diagnostics.md), the images, and the first head's
+    Q-values ``(B,)`` and TD loss of the deterministic critic for callers that report more."""
+
+    scalars: dict[str, float]
+    images: dict[str, np.ndarray]
+    q: np.ndarray
+    td_loss: float
+
+
+ENCODER_KEYS = (
+    "nd_instant_released",
+    "nd_instant_paper",
+    "nd_accumulated_released",
+    "nd_accumulated_paper",
+    "nd_features_released",
+    "jacobian_frobenius",
+)
+
+
+class CriticMeasurement:
+    """The paper's measurements of one critic on one fixed batch (section 3, appendices B and F).
+
+    Q-values, targets, Pearson correlations, TD errors and the Jacobian are those of the network's
+    deterministic function (eval mode, regularisers off). The gradient of the TD loss w.r.t. the final
+    feature map (ND, ``nd_features_released``, the images) is taken through the same map, or with
+    ``regularize=True`` through the map with the regularisers active (LIX mixing, shifts), as training
+    back-propagates through it. Measuring never changes training: modes are restored module by module,
+    ``S`` never moves (:func:`~sb3_alix.layers.dual_updates_paused`), the global torch RNG is forked
+    and seeded (``seed`` + measurement index), gradients are taken with ``torch.autograd.grad``
+    w.r.t. the feature map and the input only.
+
+    :param batch: the fixed batch, with ``observations``, ``actions`` and ``rewards`` (the rewards
+        inside the target: n-step sums) and whatever the critic's ``td_target`` reads.
+    :param mc_returns: the batch's discounted Monte-Carlo returns.
+    :param ema_decay: per-measurement decay of the accumulated (EMA) batch-mean gradient.
+    :param jacobian_batch_size: the Jacobian uses the first this-many observations (128, appendix F).
+    :param jacobian_probes: Hutchinson probes (``None``: exact, tiny inputs only).
+    :param n_image_channels: channels of sample 0 drawn in the feature/gradient map images.
+    :param encoder_stats: measure ND, the Jacobian and the images too (else the Q statistics only).
+    """
+
+    def __init__(
+        self,
+        batch: Any,
+        mc_returns: np.ndarray,
+        ema_decay: float = 0.9,
+        jacobian_batch_size: int = 128,
+        jacobian_probes: int | None = 1,
+        n_image_channels: int = 8,
+        regularize: bool = False,
+        seed: int = 0,
+        encoder_stats: bool = True,
+    ) -> None:
+        if not 0.0 <= ema_decay < 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1), got {ema_decay}")
+        if jacobian_batch_size < 1:
+            raise ValueError(f"jacobian_batch_size must be >= 1, got {jacobian_batch_size}")
+        self.batch, self.mc_returns = batch, np.asarray(mc_returns, dtype=np.float64)
+        self.ema_decay, self.jacobian_batch_size, self.jacobian_probes = (
+            ema_decay,
+            jacobian_batch_size,
+            jacobian_probes,
+        )
+        self.n_image_channels, self.regularize, self.seed = n_image_channels, regularize, seed
+        self.encoder_stats = encoder_stats
+        self.n_measurements = 0
+        self._grad_ema: th.Tensor | None = None
+
+    def measure(self, critic: Critic) -> Measurement:
+        """Measure ``critic`` now (see the class docstring for what is held fixed)."""
+        with self._isolated(critic.module):
+            result = self._compute(critic)
+        self.n_measurements += 1
+        return result
+
+    @contextlib.contextmanager
+    def _isolated(self, module: nn.Module) -> Iterator[None]:
+        modes = [(m, m.training) for m in module.modules()]
+        device = self.batch.observations.device
+        cuda = [device.index or 0] if device.type == "cuda" else []
+        try:
+            with th.random.fork_rng(devices=cuda), regularization(module, False):
+                th.default_generator.manual_seed(self.seed + self.n_measurements)
+                if cuda:
+                    th.cuda.manual_seed(self.seed + self.n_measurements)
+                module.train(False)
+                with dual_updates_paused():
+                    yield
+        finally:
+            for m, mode in modes:
+                m.training = mode
+
+    def _compute(self, critic: Critic) -> Measurement:
+        batch, encoder = self.batch, critic.encoder
+        obs, actions = batch.observations, batch.actions
+        encoder_stats = self.encoder_stats and encoder is not None
+        with th.no_grad():
+            maps = None if encoder is None else encoder.feature_maps(obs)
+            target = critic.td_target(batch)
+            target_values = critic.target_values(target)
+        grad = None
+        if maps is None:
+            with th.no_grad():
+                outputs = critic.outputs(obs, actions)
+                loss = critic.td_loss(outputs, target)
+        else:
+            maps = maps.detach().requires_grad_(encoder_stats and not self.regularize)
+            with th.enable_grad():
+                outputs = critic.outputs(encoder.project(maps), actions)
+                loss = critic.td_loss(outputs, target)
+                if maps.requires_grad:
+                    (grad,) = th.autograd.grad(loss, maps)
+        qs = [q.detach() for q in critic.q_values(outputs)]
+        scalars: dict[str, float] = {}
+        images: dict[str, np.ndarray] = {}
+        if encoder_stats:
+            if grad is None:  # through the regularised map
+                with th.no_grad(), regularization(critic.module, True):
+                    maps = encoder.feature_maps(obs)
+                maps.requires_grad_(True)
+                with th.enable_grad():
+                    reg_loss = critic.td_loss(critic.outputs(encoder.project(maps), actions), target)
+                    (grad,) = th.autograd.grad(reg_loss, maps)
+            scalars.update(self._gradient_stats(maps.detach(), grad))
+            images = {
+                "feature_maps": channel_grid(maps[0].detach(), self.n_image_channels),
+                "gradient_maps": channel_grid(grad[0], self.n_image_channels),
+            }
+        scalars["pearson_q_target"] = pearson(qs[0], target_values)
+        scalars["pearson_q_mc"] = pearson(qs[0], self.mc_returns)
+        zero, nonzero = td_loss_split(th.cat(qs, dim=1), target_values, batch.rewards)
+        scalars["td_loss_zero_reward"], scalars["td_loss_nonzero_reward"] = zero, nonzero
+        scalars["q_mean"], scalars["q_std"] = q_stats(qs[0])
+        if encoder_stats:
+            probes = th.Generator(device=obs.device).manual_seed(self.seed)
+            # w.r.t. the convs' input x / 255 - 0.5: the same Jacobian as w.r.t. x / 255
+            scalars["jacobian_frobenius"] = encoder_jacobian_frobenius(
+                encoder.convs,
+                encoder.preprocess(obs[: self.jacobian_batch_size]),
+                self.jacobian_probes,
+                probes,
+            )
+        elif self.encoder_stats:  # an agent on states: no encoder to measure
+            scalars.update(dict.fromkeys(ENCODER_KEYS, math.nan))
+        return Measurement(scalars, images, _as_float64(qs[0]).ravel(), loss.detach().item())
+
+    def _gradient_stats(self, maps: th.Tensor, grad: th.Tensor) -> dict[str, float]:
+        mean_grad = grad.mean(0)
+        self._grad_ema = (
+            mean_grad
+            if self._grad_ema is None
+            else self.ema_decay * self._grad_ema + (1 - self.ema_decay) * mean_grad
+        )
+        out: dict[str, float] = {}
+        for form in ("released", "paper"):
+            out[f"nd_instant_{form}"] = nd_score(grad, form).item()
+            out[f"nd_accumulated_{form}"] = nd_score(self._grad_ema[None], form).item()
+        # the paper form divides by the squared centre: meaningless on ReLU maps full of zeros
+        out["nd_features_released"] = nd_score(maps, "released").item()
+        return out

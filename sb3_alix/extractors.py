@@ -5,6 +5,11 @@ Drop it into any SB3 policy::
     SAC("CnnPolicy", env, policy_kwargs=dict(features_extractor_class=ALIXCnn))
 
 ``S`` adapts during ``learn()`` without any change to the algorithm (see :mod:`sb3_alix.layers`).
+
+Observations enter through :meth:`ALIXCnn.preprocess`, the one place pixels are scaled for every
+agent of this package: stored ``uint8`` pixels become ``x / 255 - 0.5``. Stock SB3 policies hand
+their features extractor observations already divided by 255 (SB3's ``preprocess_obs``); those
+floats are only centred.
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ from sb3_alix.layers import (
 
 REGULARIZERS = ("alix", "lix", "shift", "adaptive_shift", "none")
 ARCHITECTURES = {
-    # (stride of each 3x3 conv); 32 channels each (ALGORITHM.md sections 5 and 6)
+    # (stride of each 3x3 conv); 32 channels each: DrQ-v2's encoder (paper section 5.1) and
+    # DER's Atari encoder with its strides (section 5.2, appendix table 7)
     "drqv2": (2, 1, 1, 1),
     "atari": (2, 1, 1),
 }
@@ -63,6 +69,9 @@ class ALIXCnn(BaseFeaturesExtractor):
         the flattened conv map (for agents that give actor and critic their own trunks).
     :param normalized_image: the observation space already holds floats in [0, 1].
     :param alix_kwargs: overrides of the preset (``initial_shift``, ``nd_target``, ``lr``, ...).
+    :param adaptive_shift: share this ``S`` (an :class:`~sb3_alix.layers.AdaptiveShift`) instead of
+        creating one, e.g. in a target network's copy of the encoder, so that both mix with the
+        online ``S`` (``regularizer`` ``"alix"`` or ``"adaptive_shift"`` only).
     """
 
     def __init__(
@@ -79,6 +88,7 @@ class ALIXCnn(BaseFeaturesExtractor):
         projection: bool = True,
         normalized_image: bool = False,
         alix_kwargs: dict | None = None,
+        adaptive_shift: AdaptiveShift | None = None,
     ) -> None:
         _check_image_space(observation_space, normalized_image)
         if arch not in ARCHITECTURES:
@@ -91,6 +101,12 @@ class ALIXCnn(BaseFeaturesExtractor):
         alix_layers = alix_layers or PRESETS[preset].layers
         if alix_layers not in ("all", "last"):
             raise ValueError(f"alix_layers must be 'all' or 'last', got {alix_layers!r}")
+        if adaptive_shift is not None and not isinstance(adaptive_shift, AdaptiveShift):
+            raise ValueError(f"adaptive_shift must be an AdaptiveShift (a shared S), got {adaptive_shift!r}")
+        if adaptive_shift is not None and regularizer not in ("alix", "adaptive_shift"):
+            raise ValueError(
+                f"adaptive_shift (a shared S) needs regularizer 'alix' or 'adaptive_shift', got {regularizer!r}"
+            )
 
         n_channels, height, width = observation_space.shape
         strides = ARCHITECTURES[arch]
@@ -103,10 +119,10 @@ class ALIXCnn(BaseFeaturesExtractor):
         # uint8 pixels can't be NaN/Inf; float images are checked where they enter the network
         self.check_finite = observation_space.dtype != np.uint8
 
-        self.adaptive_shift: AdaptiveShift | None = None
-        if regularizer == "alix":
+        self.adaptive_shift: AdaptiveShift | None = adaptive_shift
+        if adaptive_shift is None and regularizer == "alix":
             self.adaptive_shift = AdaptiveShift.from_preset(preset, **(alix_kwargs or {}))
-        elif regularizer == "adaptive_shift":
+        elif adaptive_shift is None and regularizer == "adaptive_shift":
             overrides = {"max_shift": float(shift_pad), **(alix_kwargs or {})}
             self.adaptive_shift = AdaptiveShift.from_preset(preset, **overrides)
 
@@ -141,15 +157,29 @@ class ALIXCnn(BaseFeaturesExtractor):
         """The probe after the final layer (its ND is logged as ``alix/nd``)."""
         return self.convs[-1]
 
-    def feature_maps(self, observations: th.Tensor) -> th.Tensor:
-        """The final (regularised) conv map ``(B, 32, h, w)`` of SB3-preprocessed observations."""
-        if self.check_finite and not th.isfinite(observations).all():
+    def preprocess(self, observations: th.Tensor) -> th.Tensor:
+        """Observations -> the input of :attr:`convs`: ``uint8`` pixels (as replay buffers store them
+        and as this package's agents pass them) are scaled, ``x / 255``; floats are taken as already
+        in [0, 1] (SB3 policies divide before calling their features extractor); then ``- 0.5``.
+        """
+        if observations.dtype == th.uint8:
+            observations = observations.float() / 255.0
+        elif self.check_finite and not th.isfinite(observations).all():
             bad = (~th.isfinite(observations)).flatten(1).any(1).nonzero().flatten().tolist()
             raise ValueError(f"non-finite values (NaN/Inf) in the observations of batch rows {bad[:10]}")
-        return self.convs(observations - 0.5)
+        return observations - 0.5
+
+    def feature_maps(self, observations: th.Tensor) -> th.Tensor:
+        """The final (regularised) conv map ``(B, 32, h, w)`` of observations (see :meth:`preprocess`)."""
+        return self.convs(self.preprocess(observations))
+
+    def project(self, feature_maps: th.Tensor) -> th.Tensor:
+        """The encoder's output from its final conv map: the trunk on the flattened map (or the
+        flattened map itself with ``projection=False``)."""
+        return self.trunk(feature_maps.flatten(1))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        return self.trunk(self.feature_maps(observations).flatten(1))
+        return self.project(self.feature_maps(observations))
 
 
 def _check_image_space(space: gym.Space, normalized_image: bool) -> None:

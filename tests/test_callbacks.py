@@ -1,4 +1,5 @@
-"""ALIXDiagnosticsCallback inside real learn() runs: keys, no effect on training, other families."""
+"""ALIXDiagnosticsCallback inside real learn() runs: keys, no effect on training, other families,
+and the scalars of DQNALIX / DER against a hand computation."""
 
 import csv
 import warnings
@@ -7,19 +8,22 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3 import DQN, SAC
+from sb3_contrib import QRDQN, TQC
+from stable_baselines3 import DQN, SAC, TD3
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.logger import CSVOutputFormat, Image, KVWriter, Logger
 
 import sb3_alix.envs  # noqa: F401  (env ids)
 from sb3_alix.callbacks import (
     ALIXDiagnosticsCallback,
-    DQNAdapter,
-    SACAdapter,
+    ContinuousCriticAdapter,
+    DiscreteQAdapter,
+    DQNALIXAdapter,
     SelfOverfittingWarning,
     TD3ALIXAdapter,
     candidate_transitions,
 )
+from sb3_alix.dqn_alix import DER, DQNALIX, NoisyLinear
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.td3_alix import TD3ALIX
 
@@ -57,6 +61,21 @@ def small_callback(**kwargs):
     return ALIXDiagnosticsCallback(**{"freq": 10, "batch_size": 16, "jacobian_batch_size": 8, **kwargs})
 
 
+def keep_measurements(callback):
+    """Collect what each measurement returns in ``callback.measured``."""
+    callback.measured = []
+    measure = callback.measure
+
+    def wrapped():
+        scalars = measure()
+        if scalars is not None:
+            callback.measured.append(scalars)
+        return scalars
+
+    callback.measure = wrapped
+    return callback
+
+
 def td3_run(callback, folder=None):
     model = TD3ALIX(
         "CnnPolicy",
@@ -77,7 +96,7 @@ def td3_run(callback, folder=None):
 @pytest.fixture(scope="module")
 def td3_runs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("diag")
-    callback = small_callback()
+    callback = keep_measurements(small_callback())
     with_cb, capture = td3_run(callback, folder)
     without_cb, _ = td3_run(None)
     return with_cb, without_cb, callback, capture, folder
@@ -102,6 +121,16 @@ def test_logs_every_key_to_the_logger(td3_runs):
         rows = list(csv.DictReader(f))
     assert all(f"diagnostics/{key}" in rows[-1] for key in SCALARS)
     assert not any(f"diagnostics/{key}" in rows[-1] for key in IMAGES)
+
+
+def test_every_measurement_reaches_the_logger(td3_runs):
+    """Five measurements (steps 60-100) fall between the dumps at 50 and 100: the dump holds their mean."""
+    _, _, callback, capture, _ = td3_runs
+    assert len(callback.measured) == 5
+    for key in ("q_mean", "pearson_q_target", "nd_instant_released"):
+        values = [m[key] for m in callback.measured]
+        assert len(set(values)) == 5, key  # distinct: the last one alone would not pass
+        assert capture.dumps[-1][f"diagnostics/{key}"] == pytest.approx(np.mean(values), rel=1e-9), key
 
 
 def test_training_is_unchanged_and_s_never_moves(td3_runs):
@@ -181,8 +210,11 @@ def stock_run(cls, env_id, **kwargs):
 @pytest.mark.parametrize(
     "cls, env_id, kwargs, adapter, buffer_class",
     [
-        (SAC, "pixel-reach", dict(n_steps=3, train_freq=4), SACAdapter, NStepReplayBuffer),
-        (DQN, "pixel-reach-discrete", dict(train_freq=2), DQNAdapter, ReplayBuffer),
+        (SAC, "pixel-reach", dict(n_steps=3, train_freq=4), ContinuousCriticAdapter, NStepReplayBuffer),
+        (TD3, "pixel-reach", dict(train_freq=4), ContinuousCriticAdapter, ReplayBuffer),
+        (TQC, "pixel-reach", dict(train_freq=4), ContinuousCriticAdapter, ReplayBuffer),
+        (DQN, "pixel-reach-discrete", dict(train_freq=2), DiscreteQAdapter, ReplayBuffer),
+        (QRDQN, "pixel-reach-discrete", dict(train_freq=2), DiscreteQAdapter, ReplayBuffer),
     ],
 )
 def test_stock_sb3_algorithms_with_alixcnn(cls, env_id, kwargs, adapter, buffer_class):
@@ -205,3 +237,102 @@ def test_unknown_model_is_rejected():
 
     with pytest.raises(ValueError, match="no diagnostics adapter"):
         small_callback().init_callback(Fake())
+
+
+# --------------------------------------------------------------------------------------------
+# DQNALIX / DER (C51 + noisy + dueling) against a hand computation
+# --------------------------------------------------------------------------------------------
+def _softmax(x):
+    e = np.exp(x - x.max(-1, keepdims=True))
+    return e / e.sum(-1, keepdims=True)
+
+
+def _mlp(seq, x):
+    """The head's two noisy layers in eval mode, i.e. with their mean weights, in numpy."""
+    first, _, second = seq
+    assert isinstance(first, NoisyLinear) and isinstance(second, NoisyLinear)
+    w1, b1, w2, b2 = (
+        t.detach().double().numpy()
+        for t in (first.weight_mu, first.bias_mu, second.weight_mu, second.bias_mu)
+    )
+    return np.maximum(x @ w1.T + b1, 0.0) @ w2.T + b2
+
+
+def _logits(q_net, obs):
+    """Atom logits (B, A, N): pixels scaled in numpy, the eval-mode convs and trunk, then the dueling
+    combination V + A - mean_a A in numpy."""
+    x = th.as_tensor(obs.numpy().astype(np.float32) / np.float32(255) - np.float32(0.5))
+    with th.no_grad():
+        features = q_net.encoder.trunk(q_net.encoder.convs(x).flatten(1)).double().numpy()
+    head = q_net.head
+    advantages = _mlp(head.net, features).reshape(len(x), head.n_actions, head.n_atoms)
+    value = _mlp(head.value, features).reshape(len(x), 1, head.n_atoms)
+    return value + advantages - advantages.mean(1, keepdims=True)
+
+
+def _projected(probs, rewards, dones, discounts, z):
+    """C51's projection, the classic floor/ceil form (Bellemare et al. 2017, algorithm 1)."""
+    dz = z[1] - z[0]
+    out = np.zeros_like(probs)
+    for i in range(len(probs)):
+        tz = np.clip(rewards[i] + (1 - dones[i]) * discounts[i] * z, z[0], z[-1])
+        b = np.clip((tz - z[0]) / dz, 0, len(z) - 1)
+        low, up = np.floor(b).astype(int), np.ceil(b).astype(int)
+        for j in range(len(z)):
+            if low[j] == up[j]:
+                out[i, low[j]] += probs[i, j]
+            else:
+                out[i, low[j]] += probs[i, j] * (up[j] - b[j])
+                out[i, up[j]] += probs[i, j] * (b[j] - low[j])
+    return out
+
+
+@pytest.fixture
+def one_thread():
+    """Small convs on shared, oversubscribed CPUs run many times faster with one thread."""
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("cls", [DQNALIX, DER])
+def test_dqn_alix_and_der_scalars_by_hand(cls, one_thread):
+    th.manual_seed(0)
+    env = gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4, random_goal=False)
+    # the target net lags (60 updates, copied every 7th), so a target from the online net shows
+    model = cls(
+        "CnnPolicy",
+        env,
+        seed=0,
+        buffer_size=1000,
+        learning_starts=50,
+        batch_size=8,
+        target_update_interval=7,
+        policy_kwargs=dict(hidden_dim=32),
+    )
+    model.set_logger(Logger(None, [Capture()]))
+    callback = small_callback(freq=80, jacobian_batch_size=4)
+    model.learn(80, callback=callback)
+    assert isinstance(callback.adapter, DQNALIXAdapter) and model._n_updates % 7 != 0
+    scalars = callback.measure()
+
+    model.policy.set_training_mode(False)  # the deterministic network: no A-LIX mixing
+    batch, z = callback.batch, model.policy.support.double().numpy()
+    rows, actions = np.arange(16), batch.actions.long().view(-1).numpy()
+    q = (_softmax(_logits(model.q_net, batch.observations)) * z).sum(-1)[rows, actions]
+    next_online = (_softmax(_logits(model.q_net, batch.next_observations)) * z).sum(-1)
+    next_probs = _softmax(_logits(model.q_net_target, batch.next_observations))[rows, next_online.argmax(1)]
+    rewards, dones, discounts = (
+        t.double().view(-1).numpy() for t in (batch.rewards, batch.dones, batch.discounts)
+    )
+    target = (_projected(next_probs, rewards, dones, discounts, z) * z).sum(-1)
+
+    mc = callback.measurement.mc_returns
+    assert scalars["pearson_q_target"] == pytest.approx(np.corrcoef(q, target)[0, 1], abs=1e-5)
+    assert scalars["pearson_q_mc"] == pytest.approx(np.corrcoef(q, mc)[0, 1], abs=1e-5)
+    assert scalars["q_mean"] == pytest.approx(q.mean(), abs=1e-5)
+    nonzero = rewards != 0
+    assert nonzero.all() and np.isnan(scalars["td_loss_zero_reward"])  # pixel-reach rewards are never 0
+    assert scalars["td_loss_nonzero_reward"] == pytest.approx(np.mean((q - target) ** 2), rel=1e-4)
+    assert np.isfinite(scalars["nd_instant_released"]) and scalars["jacobian_frobenius"] > 0

@@ -113,9 +113,11 @@ def test_double_q_target_uses_the_online_argmax(double_q, expected):
         rewards=th.zeros(2, 1),
         discounts=th.ones(2, 1),
     )
-    # Huber(current = Q(s, a=0) = 0, target) = |target| - 0.5 for targets > 1, 0.5 for target 1
-    losses = model.td_losses(data)
-    th.testing.assert_close(losses, th.full((2,), expected - 0.5))
+    th.testing.assert_close(model.td_target(data), th.full((2, 1), expected))
+    # Huber(current Q(s, a) = 0, target) = |target| - 0.5 for |target| >= 1
+    th.testing.assert_close(
+        model.critic_loss(th.zeros(2, 1), model.td_target(data)), th.full((2,), expected - 0.5)
+    )
 
 
 def test_n_step_targets_from_the_buffer():
@@ -199,6 +201,7 @@ def test_save_load_round_trip(tmp_path):
     model.save(path)
     loaded = DQNALIX.load(path, env=fixture_env())
     assert loaded.encoder.adaptive_shift.S.item() == model.encoder.adaptive_shift.S.item() != 1.0
+    assert loaded.q_net_target.encoder.adaptive_shift is loaded.encoder.adaptive_shift  # one S
     th.testing.assert_close(loaded.policy.state_dict(), model.policy.state_dict())
     opt_a, opt_b = model.policy.optimizer.state_dict(), loaded.policy.optimizer.state_dict()
     assert opt_a["param_groups"][0]["eps"] == opt_b["param_groups"][0]["eps"] == 1.5e-4
@@ -233,3 +236,21 @@ def test_learns_the_fixture_task():
     model.learn(3000)
     mean_return, _ = evaluate_policy(model, fixture_env(), n_eval_episodes=5, deterministic=True, warn=False)
     assert mean_return > 25, mean_return
+
+
+@pytest.mark.parametrize("interval", [1, 2000])
+def test_target_network_mixes_with_the_online_s(interval):
+    model = fixture_model(target_update_interval=interval)
+    model.learn(60)  # 20 updates: S moved, and with 2000 the target was never copied
+    online, target = model.encoder, model.q_net_target.encoder
+    s = online.adaptive_shift.S
+    assert s.item() != 1.0 and target.adaptive_shift is online.adaptive_shift
+    radii = [m.radius() for m in target.modules() if isinstance(m, ALIX)]
+    assert len(radii) == 1 and all(r is s for r in radii)
+    if interval == 2000:  # the target's weights are still the initial ones
+        assert not th.equal(target.convs[0].weight, online.convs[0].weight)
+    # a file from when the target kept its own (stale) S copy loads the online S into both
+    state = model.policy.state_dict()
+    state["q_net_target.encoder.adaptive_shift.S"] = th.tensor(2.0)
+    model.policy.load_state_dict(state)
+    assert target.adaptive_shift.S is s and s.item() == state["q_net.encoder.adaptive_shift.S"].item() != 2.0

@@ -1,4 +1,4 @@
-"""The Atari 100k agent: DER (Rainbow) with an A-LIX encoder (paper table 7; ALGORITHM.md section 6)."""
+"""The Atari 100k agent: DER (Rainbow) with an A-LIX encoder (paper section 5.2, appendix table 7)."""
 
 from sb3_alix.dqn_alix.dqn_alix import DER, DQNALIX
 from sb3_alix.dqn_alix.policies import (

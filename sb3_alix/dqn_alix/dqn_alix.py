@@ -1,4 +1,5 @@
-"""``DQNALIX``: the paper's Atari 100k agent, Data-Efficient Rainbow with an A-LIX encoder (table 7).
+"""``DQNALIX``: the paper's Atari 100k agent, Data-Efficient Rainbow with an A-LIX encoder (section 5.2,
+appendix table 7).
 
 DER (van Hasselt et al. 2019) is Rainbow: double Q, dueling, noisy nets, distributional C51,
 prioritised replay and n-step returns. The paper does not say which of these its A-LIX agent kept,
@@ -20,6 +21,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_alix.agent_setup import (
+    bootstrapped_target,
     frame_replay_warning_silenced,
     record_alix,
     use_frame_replay,
@@ -193,29 +195,51 @@ class DQNALIX(OffPolicyAlgorithm):
             self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
             self.logger.record("rollout/exploration_rate", self.exploration_rate)
 
-    def td_losses(self, data: Any) -> th.Tensor:
-        """Per-sample TD losses ``(B,)``: C51 cross-entropy to the projected target, or Huber on Q."""
+    # ------------------------------------------------------------------------------------------
+    # The critic maths, used by train() and by the diagnostics (sb3_alix.callbacks)
+    # ------------------------------------------------------------------------------------------
+    def q_outputs(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The online head's output at the stored ``actions`` ``(B, 1)``, from encoder ``features``:
+        C51 atom logits ``(B, N)``, else Q ``(B, 1)``."""
+        outputs = self.q_net.head(features)
+        rows = th.arange(outputs.shape[0], device=outputs.device)
+        current = outputs[rows, actions.long().view(-1)]
+        return current if self.distributional else current.unsqueeze(1)
+
+    def expected_q(self, outputs: th.Tensor) -> th.Tensor:
+        """Q ``(B, 1)`` of :meth:`q_outputs`' outputs (C51: the mean of the atom distribution)."""
+        q = self.policy.q_values(outputs)
+        return q.unsqueeze(1) if self.distributional else q
+
+    @th.no_grad()
+    def td_target(self, data: Any) -> th.Tensor:
+        """The n-step target of ``data`` (a replay sample): C51's projected distribution ``(B, N)``
+        (Bellemare et al. 2017, eq. 7), else ``R + (1 - d) gamma^m Q'(s', a')`` ``(B, 1)``; ``a'`` the
+        online net's argmax with ``double_q``, else the target net's. The encoders regularise as
+        their mode (or a :func:`~sb3_alix.layers.regularization` block around the call) says."""
         policy = self.policy
         discounts = data.discounts if data.discounts is not None else self.gamma
-        obs, next_obs = policy.preprocess(data.observations), policy.preprocess(data.next_observations)
-        actions = data.actions.long().view(-1)
-        rows = th.arange(actions.shape[0], device=actions.device)
-        with th.no_grad(), regularization(policy, None if self.lix_in_target else False):
-            next_target = self.q_net_target(next_obs)
-            selector = self.q_net(next_obs) if self.double_q else next_target
-            next_actions = policy.q_values(selector).argmax(dim=1)
-            if self.distributional:
-                next_probs = next_target[rows, next_actions].softmax(-1)
-                target = categorical_projection(
-                    next_probs, data.rewards, discounts, data.dones, policy.support
-                )
-            else:
-                next_q = next_target[rows, next_actions].unsqueeze(1)
-                target = data.rewards + (1 - data.dones) * discounts * next_q
-        current = self.q_net(obs)[rows, actions]
+        next_target = self.q_net_target(data.next_observations)
+        selector = self.q_net(data.next_observations) if self.double_q else next_target
+        next_actions = policy.q_values(selector).argmax(dim=1)
+        next_outputs = next_target[th.arange(next_actions.shape[0], device=next_actions.device), next_actions]
         if self.distributional:
-            return -(target * current.log_softmax(-1)).sum(-1)
-        return F.smooth_l1_loss(current.unsqueeze(1), target, reduction="none").view(-1)
+            return categorical_projection(
+                next_outputs.softmax(-1), data.rewards, discounts, data.dones, policy.support
+            )
+        return bootstrapped_target(data.rewards, data.dones, discounts, next_outputs.unsqueeze(1))
+
+    def target_value(self, target: th.Tensor) -> th.Tensor:
+        """The scalar target ``(B, 1)`` of :meth:`td_target` (C51: the projected distribution's mean)."""
+        if not self.distributional:
+            return target
+        return (target * self.policy.support).sum(-1, keepdim=True)
+
+    def critic_loss(self, outputs: th.Tensor, target: th.Tensor) -> th.Tensor:
+        """Per-sample TD losses ``(B,)``: C51's cross-entropy to the projected target, else Huber on Q."""
+        if self.distributional:
+            return -(target * outputs.log_softmax(-1)).sum(-1)
+        return F.smooth_l1_loss(outputs, target, reduction="none").view(-1)
 
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
         self.policy.set_training_mode(True)
@@ -224,7 +248,11 @@ class DQNALIX(OffPolicyAlgorithm):
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             self.policy.reset_noise()
-            per_sample = self.td_losses(data)
+            with regularization(self.policy, None if self.lix_in_target else False):
+                target = self.td_target(data)
+            per_sample = self.critic_loss(
+                self.q_outputs(self.encoder(data.observations), data.actions), target
+            )
             weights = getattr(data, "weights", None)
             loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
             self.policy.optimizer.zero_grad()

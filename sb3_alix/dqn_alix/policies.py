@@ -5,7 +5,8 @@
   fixed support (Bellemare et al. 2017, eq. 7).
 * :class:`DuelingHead` / :class:`QHead` -- ``features -> hidden 256 -> Q`` (or atom logits), with the
   dueling combination ``V + A - mean_a A`` (Wang et al. 2016, eq. 9).
-* :class:`DQNALIXPolicy` -- online and target Q-networks, each ``ALIXCnn(arch="atari")`` + head.
+* :class:`DQNALIXPolicy` -- online and target Q-networks, each ``ALIXCnn(arch="atari")`` + head; the
+  target's encoder mixes with the online encoder's ``S`` (one ``S`` whatever the target interval).
 """
 
 from __future__ import annotations
@@ -16,11 +17,12 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_alix.agent_setup import bootstrapped_target
 from sb3_alix.extractors import ALIXCnn
+from sb3_alix.layers import AdaptiveShift
 
 
 class NoisyLinear(nn.Module):
@@ -108,7 +110,8 @@ class DuelingHead(QHead):
 
 
 class QNetwork(nn.Module):
-    """Encoder and head; ``forward`` takes SB3-preprocessed observations (floats in [0, 1])."""
+    """Encoder and head; ``forward`` takes observations as stored (``uint8``; the encoder scales them,
+    :meth:`~sb3_alix.extractors.ALIXCnn.preprocess`)."""
 
     def __init__(self, encoder: ALIXCnn, head: QHead) -> None:
         super().__init__()
@@ -138,13 +141,17 @@ def categorical_projection(
     """
     v_min, v_max = support[0], support[-1]
     delta = (v_max - v_min) / (support.numel() - 1)
-    target_atoms = (rewards + (1 - dones) * discounts * support.unsqueeze(0)).clamp(v_min, v_max)
+    target_atoms = bootstrapped_target(rewards, dones, discounts, support.unsqueeze(0)).clamp(v_min, v_max)
     weights = (1 - (target_atoms.unsqueeze(1) - support.view(1, -1, 1)).abs() / delta).clamp(min=0)
     return (weights * next_probs.unsqueeze(1)).sum(-1)
 
 
 class DQNALIXPolicy(BasePolicy):
     """Online ``q_net`` and target ``q_net_target``: ``ALIXCnn(arch="atari")`` then a Q head.
+
+    The target network's encoder holds the online encoder's :class:`~sb3_alix.layers.AdaptiveShift`
+    (the same module, so the same ``S`` and Adam state): its A-LIX layers mix with the current ``S``
+    between target copies too, and ``alix/S`` is the only radius there is.
 
     :param features_dim: encoder projection width (50, table 7).
     :param hidden_dim: head hidden width (256, table 7).
@@ -196,15 +203,20 @@ class DQNALIXPolicy(BasePolicy):
             "support", th.linspace(v_min, v_max, n_atoms) if distributional else th.zeros(1), persistent=False
         )
         self.q_net = self.make_q_net()
-        self.q_net_target = self.make_q_net()
+        self.q_net_target = self.make_q_net(adaptive_shift=self.q_net.encoder.adaptive_shift)
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.requires_grad_(False)
         self.optimizer = self.optimizer_class(
             self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
 
-    def make_q_net(self) -> QNetwork:
-        encoder = self.make_features_extractor()
+    def make_q_net(self, adaptive_shift: AdaptiveShift | None = None) -> QNetwork:
+        """A Q-network; its encoder shares ``adaptive_shift`` (the online ``S``) when one is given."""
+        kwargs = self.features_extractor_kwargs
+        encoder = self.features_extractor_class(
+            self.observation_space,
+            **(kwargs if adaptive_shift is None else {**kwargs, "adaptive_shift": adaptive_shift}),
+        )
         head_class = DuelingHead if self.dueling else QHead
         n_atoms = self.n_atoms if self.distributional else 1
         head = head_class(
@@ -212,14 +224,22 @@ class DQNALIXPolicy(BasePolicy):
         )
         return QNetwork(encoder, head).to(self.device)
 
-    def preprocess(self, obs: PyTorchObs) -> th.Tensor:
-        return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
-
     def q_values(self, output: th.Tensor) -> th.Tensor:
-        """Expected Q ``(B, A)`` from a network output (atom logits are averaged over the support)."""
+        """Expected Q from a network output: ``(B, A)`` from ``(B, A[, N])``, or ``(B,)`` from the
+        outputs at one action each ``(B[, N])``; C51's atom logits are averaged over the support."""
         if not self.distributional:
             return output
         return (output.softmax(-1) * self.support).sum(-1)
+
+    def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
+        # the target encoder shares the online S: its entries are the online ones (files saved when
+        # the target kept its own, possibly stale, copy must not overwrite the online S)
+        state = dict(state_dict)
+        for key in state:
+            online = "q_net" + key[len("q_net_target") :]
+            if key.startswith("q_net_target.encoder.adaptive_shift.") and online in state:
+                state[key] = state[online]
+        return super().load_state_dict(state, strict=strict, assign=assign)
 
     def reset_noise(self) -> None:
         """Fresh noise for both networks (a no-op without noisy layers)."""
@@ -230,18 +250,17 @@ class DQNALIXPolicy(BasePolicy):
         return self._predict(obs, deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        obs = self.preprocess(observation)
         if self.noisy and not deterministic:
             # noisy-net exploration: fresh noise per action selection, the encoder keeps its mode
             head_mode = self.q_net.head.training
             self.q_net.reset_noise()
             self.q_net.head.train(True)
             try:
-                output = self.q_net(obs)
+                output = self.q_net(observation)
             finally:
                 self.q_net.head.train(head_mode)
         else:
-            output = self.q_net(obs)
+            output = self.q_net(observation)
         return self.q_values(output).argmax(dim=1)
 
     def set_training_mode(self, mode: bool) -> None:

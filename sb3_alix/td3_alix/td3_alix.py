@@ -1,4 +1,4 @@
-"""``TD3ALIX``: the paper's DMC agent (DrQ-v2 / DDPG integration, ALGORITHM.md section 5).
+"""``TD3ALIX``: the paper's DMC agent (A-LIX in DrQ-v2's DDPG, paper section 5.1, appendix table 6).
 
 The encoder's regulariser is a choice within the same agent; each has its own class (and so its
 own rl-zoo3 key): :class:`TD3ALIX` (A-LIX, default), :class:`TD3LIX` (LIX with a fixed S),
@@ -17,10 +17,11 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_alix.agent_setup import (
+    bootstrapped_target,
     frame_replay_warning_silenced,
     record_alix,
     use_frame_replay,
@@ -28,7 +29,7 @@ from sb3_alix.agent_setup import (
 )
 from sb3_alix.layers import regularization
 from sb3_alix.schedules import parse_schedule
-from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action
+from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action, preset_choices
 
 
 class TD3ALIX(OffPolicyAlgorithm):
@@ -38,8 +39,9 @@ class TD3ALIX(OffPolicyAlgorithm):
 
     :param learning_rate: Adam lr of actor, critic and encoder (1e-4; 8e-5 for humanoid).
     :param buffer_size: replay capacity in transitions (1M; 100k for quadruped_run).
-    :param learning_starts: uniform random actions and no updates before this many agent steps
-        (2000 = DrQ-v2's 4000 seed frames).
+    :param learning_starts: uniform random actions before this many agent steps (2000 = DrQ-v2's
+        4000 seed frames); the first update follows agent step ``learning_starts + train_freq``
+        (SB3's loop; the released code's first one follows step 2000: see docs/td3_alix.md).
     :param batch_size: 256 (512 for walker_run).
     :param tau: EMA rate of the critic target (0.01).
     :param gamma: discount (0.99).
@@ -53,6 +55,14 @@ class TD3ALIX(OffPolicyAlgorithm):
     :param regularizer: the encoder's regulariser (class default; see :mod:`sb3_alix.extractors`).
     :param lix_in_target: encode the TD target's ``next_obs`` with the regulariser active, as the
         released code does (``True``, default), or without it (``False``).
+    :param nd_log_every: without an adaptive ``S`` (``td3_lix``, ``drqv2``, ``td3_noaug``) ND is only
+        logged: measure it on every ``nd_log_every``-th update (10; ``alix/nd`` is their mean).
+        With ``S`` (``td3_alix``, ``drqv2_adaptive``) every update measures it to step ``S``.
+
+    The replay buffer (default :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer`) gets
+    ``tail_windows`` from the A-LIX preset unless ``replay_buffer_kwargs`` sets it: ``False`` for
+    ``released`` (the released code starts no n-step window in an episode's last ``n - 1``
+    transitions), ``True`` otherwise (SB3's n-step sampling).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
@@ -78,6 +88,7 @@ class TD3ALIX(OffPolicyAlgorithm):
         std_clip: float = 0.3,
         regularizer: str | None = None,
         lix_in_target: bool = True,
+        nd_log_every: int = 10,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -88,6 +99,8 @@ class TD3ALIX(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        if not (isinstance(nd_log_every, int) and nd_log_every >= 1):
+            raise ValueError(f"nd_log_every must be a positive int, got {nd_log_every!r}")
         policy_kwargs = with_regularizer(policy_kwargs, regularizer, self.default_regularizer)
         super().__init__(
             policy,
@@ -118,17 +131,22 @@ class TD3ALIX(OffPolicyAlgorithm):
         self.std_schedule = std_schedule
         self.std_clip = std_clip
         self.lix_in_target = lix_in_target
+        self.nd_log_every = nd_log_every
         parse_schedule(std_schedule)  # fail now on a bad spec, not at the first update
         if _init_setup_model:
             self._setup_model()
 
     def _setup_model(self) -> None:
-        use_frame_replay(self, self.obs_frame_stack)
+        tail_windows = preset_choices(self.policy_kwargs["encoder_kwargs"])["tail_windows"]
+        use_frame_replay(self, self.obs_frame_stack, tail_windows=tail_windows)
         with frame_replay_warning_silenced(self):
             super()._setup_model()
         self._std_at = parse_schedule(self.std_schedule)
         self.policy.exploration_std = self._std_at(self.num_timesteps)
         self._create_aliases()
+        # one critic backward through the probe per update: the probe's count is the update count
+        self.encoder.nd_probe.log_every = self.nd_log_every
+        self.encoder.nd_probe.backward_passes = self._n_updates
 
     def _create_aliases(self) -> None:
         self.encoder = self.policy.encoder
@@ -145,6 +163,34 @@ class TD3ALIX(OffPolicyAlgorithm):
         self.policy.exploration_std = self._std_at(self.num_timesteps)
         self.logger.record("rollout/exploration_std", self.policy.exploration_std)
 
+    # ------------------------------------------------------------------------------------------
+    # The critic maths, used by train() and by the diagnostics (sb3_alix.callbacks)
+    # ------------------------------------------------------------------------------------------
+    def q_values(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """Each Q head's ``(B, 1)`` values of ``actions`` from encoder ``features``."""
+        return tuple(self.critic(features, actions))
+
+    @th.no_grad()
+    def td_target(self, data: ReplayBufferSamples, std: float | None = None) -> th.Tensor:
+        """The n-step target ``R + (1 - d) gamma^m min_i Q'_i(s', a')`` ``(B, 1)`` of a replay sample:
+        ``s'`` encoded by the online encoder (no target encoder; it regularises as its mode, or a
+        :func:`~sb3_alix.layers.regularization` block around the call, says), ``a'`` the actor's
+        action with DrQ-v2's clipped noise of ``std`` (default: the policy's exploration std now)."""
+        std = self.policy.exploration_std if std is None else std
+        discounts = data.discounts if data.discounts is not None else self.gamma
+        next_features = self.policy.encode(data.next_observations)
+        next_actions = clipped_noisy_action(self.actor(next_features), std, self.std_clip)
+        next_q = th.min(*self.critic_target(next_features, next_actions))
+        return bootstrapped_target(data.rewards, data.dones, discounts, next_q)
+
+    def critic_loss(self, q_values: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
+        """DrQ-v2's critic loss: the sum over the heads of the mean squared TD errors."""
+        q1, *others = q_values
+        loss = F.mse_loss(q1, target)
+        for q in others:
+            loss = loss + F.mse_loss(q, target)
+        return loss
+
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
@@ -154,17 +200,13 @@ class TD3ALIX(OffPolicyAlgorithm):
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            discounts = data.discounts if data.discounts is not None else self.gamma
 
             # critic (and encoder): n-step TD target from the online encoder, no target encoder
             features = self.policy.encode(data.observations)
-            with th.no_grad(), regularization(self.encoder, target_regularization):
-                next_features = self.policy.encode(data.next_observations)
-                next_actions = clipped_noisy_action(self.actor(next_features), std, self.std_clip)
-                next_q = th.min(*self.critic_target(next_features, next_actions))
-                target_q = data.rewards + (1 - data.dones) * discounts * next_q
-            q1, q2 = self.critic(features, data.actions)
-            critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
+            with regularization(self.encoder, target_regularization):
+                target_q = self.td_target(data, std)
+            q_heads = self.q_values(features, data.actions)
+            critic_loss = self.critic_loss(q_heads, target_q)
             self.critic.optimizer.zero_grad()
             critic_loss.backward()  # the encoder's NDProbe measures ND and steps S here
             self.critic.optimizer.step()
@@ -179,7 +221,7 @@ class TD3ALIX(OffPolicyAlgorithm):
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             critic_losses.append(critic_loss.item())
             actor_losses.append(actor_loss.item())
-            q_values.append(q1.mean().item())
+            q_values.append(q_heads[0].mean().item())
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/critic_loss", np.mean(critic_losses))
