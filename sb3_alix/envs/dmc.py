@@ -6,13 +6,17 @@ Written directly on dm_control (no shimmy). This module imports dm_control, so i
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
 from collections import deque
+from collections.abc import Iterator
 from typing import Any
 
 import dm_env
 import gymnasium as gym
 import numpy as np
+from absl import logging as absl_logging
 from dm_control import suite
 from dm_control.mujoco import engine
 from dm_control.rl import control
@@ -26,6 +30,26 @@ FAST_RENDER_FLAGS: dict[str, bool] = {"shadow": False, "reflection": False}
 DEFAULT_CAMERAS: dict[str, int | str] = {"quadruped": 2, REACH_DUPLO[0]: "front_close"}
 # dm_control.manipulation.load's time limit (seconds).
 REACH_DUPLO_TIME_LIMIT = 10.0
+
+
+# MuJoCo's compiler warns, through dm_control's absl logger, on cheetah.xml's ``<compiler settotalmass>``
+# (deprecated, still applied); it is dm_control's file, nothing a user can act on.
+SETTOTALMASS_WARNING = "compiler attribute 'settotalmass' is deprecated"
+
+
+def _not_settotalmass_warning(record: logging.LogRecord) -> bool:
+    return SETTOTALMASS_WARNING not in record.getMessage()
+
+
+@contextlib.contextmanager
+def _settotalmass_warning_dropped() -> Iterator[None]:
+    """Inside this block absl's logger drops :data:`SETTOTALMASS_WARNING` (only that message)."""
+    logger = absl_logging.get_absl_logger()
+    logger.addFilter(_not_settotalmass_warning)
+    try:
+        yield
+    finally:
+        logger.removeFilter(_not_settotalmass_warning)
 
 
 def _load_reach_duplo(time_limit: float) -> dm_env.Environment:
@@ -103,7 +127,8 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
             control_steps = time_limit / self._env.control_timestep()
         else:
             task_kwargs = {} if time_limit is None else {"time_limit": time_limit}
-            self._env = suite.load(domain, task, task_kwargs=task_kwargs)
+            with _settotalmass_warning_dropped():
+                self._env = suite.load(domain, task, task_kwargs=task_kwargs)
             self._random = self._env.task.random
             # the suite keeps its time limit, in control steps, only here (inf for lqr)
             control_steps = self._env._step_limit
