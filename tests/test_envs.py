@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import warnings
 
 import gymnasium as gym
@@ -25,10 +23,35 @@ from sb3_alix.envs import (
 SMALL = {"image_size": 32, "fast_render": True}  # cheap frames where the pixels themselves don't matter
 
 
-def raw_suite_env(domain: str, task: str, seed: int):
+@pytest.fixture
+def make():
+    """``make(env_id, **kwargs)``: :func:`make_env`, every env closed after the test (its renderer freed:
+    a process that leaves many DMC renderers open can run out of EGL contexts)."""
+    made = []
+
+    def _make(env_id: str, **kwargs):
+        made.append(make_env(env_id, **kwargs))
+        return made[-1]
+
+    yield _make
+    for env in made:
+        env.close()
+
+
+@pytest.fixture
+def raw_suite_env():
+    """``raw_suite_env(domain, task, seed)``: a plain dm_control suite env, its physics freed after the test."""
     from dm_control import suite
 
-    return suite.load(domain, task, task_kwargs={"random": seed})
+    made = []
+
+    def _load(domain: str, task: str, seed: int):
+        made.append(suite.load(domain, task, task_kwargs={"random": seed}))
+        return made[-1]
+
+    yield _load
+    for env in made:
+        env.physics.free()
 
 
 def wrappers(env: gym.Env) -> list[str]:
@@ -67,10 +90,8 @@ def test_every_suite_task_is_registered():
         assert gym.spec(env_id).max_episode_steps is None  # no TimeLimit wrapper: the env truncates
 
 
-def test_registration_is_cheap_and_idempotent():
-    code = "import sys, sb3_alix.envs; print('dm_control' in sys.modules, 'mujoco' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["False", "False"]
+def test_registration_is_idempotent():
+    # that registering imports no simulator: tests/test_package.py (a fresh ``import sb3_alix``)
     before = {env_id: gym.spec(env_id) for env_id in DMC_TASKS + FIXTURE_TASKS}
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -92,8 +113,8 @@ def test_unknown_id_lists_close_matches():
 # --- DMC ---------------------------------------------------------------------------------------
 
 
-def test_cheetah_stack_repeat_and_state_match_raw_dm_control():
-    env = make_env("dmc-cheetah-run")
+def test_cheetah_stack_repeat_and_state_match_raw_dm_control(make, raw_suite_env):
+    env = make("dmc-cheetah-run")
     assert wrappers(env) == ["OrderEnforcing", "PassiveEnvChecker"]
     assert env.observation_space == gym.spaces.Box(0, 255, (9, 84, 84), np.uint8)
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
@@ -126,8 +147,8 @@ def test_cheetah_stack_repeat_and_state_match_raw_dm_control():
     env.close()
 
 
-def test_actions_rescaled_to_dm_control_bounds():
-    env = make_env("dmc-quadruped-run", **SMALL)
+def test_actions_rescaled_to_dm_control_bounds(make):
+    env = make("dmc-quadruped-run", **SMALL)
     spec = env.unwrapped.dm_env.action_spec()
     assert spec.maximum.max() > 1.0  # quadruped's bounds are not [-1, 1]
     env.reset(seed=0)
@@ -139,8 +160,8 @@ def test_actions_rescaled_to_dm_control_bounds():
     np.testing.assert_allclose(env.unwrapped.dm_env.physics.data.ctrl, spec.maximum)
 
 
-def test_truncation_comes_from_dm_control_time_limit():
-    env = make_env("dmc-cheetah-run", image_size=16, fast_render=True)
+def test_truncation_comes_from_dm_control_time_limit(make):
+    env = make("dmc-cheetah-run", image_size=16, fast_render=True)
     assert env.unwrapped.max_episode_steps == env.spec.max_episode_steps == 500
     assert "TimeLimit" not in wrappers(env)
     env.reset(seed=0)
@@ -154,16 +175,16 @@ def test_truncation_comes_from_dm_control_time_limit():
     env.reset()
     assert not any(env.step(action)[2:4])
 
-    short = make_env("dmc-walker-run", time_limit=0.25, action_repeat=4, **SMALL)
+    short = make("dmc-walker-run", time_limit=0.25, action_repeat=4, **SMALL)
     assert short.spec.max_episode_steps == 3  # 10 control steps of 0.025 s, 4 per agent step
     short.reset(seed=0)
     ends = [short.step(np.zeros(6, np.float32))[3] for _ in range(3)]
     assert ends == [False, False, True]
-    assert make_env("dmc-lqr-lqr-2-1", **SMALL).spec.max_episode_steps is None
+    assert make("dmc-lqr-lqr-2-1", **SMALL).spec.max_episode_steps is None
 
 
-def test_seeding_gives_identical_episodes():
-    env_a, env_b = make_env("dmc-cartpole-swingup", **SMALL), make_env("dmc-cartpole-swingup", **SMALL)
+def test_seeding_gives_identical_episodes(make):
+    env_a, env_b = make("dmc-cartpole-swingup", **SMALL), make("dmc-cartpole-swingup", **SMALL)
     obs_a, info_a = env_a.reset(seed=7)
     obs_b, info_b = env_b.reset(seed=7)
     assert np.array_equal(obs_a, obs_b) and np.array_equal(info_a["state"], info_b["state"])
@@ -178,19 +199,19 @@ def test_seeding_gives_identical_episodes():
     assert not np.array_equal(info_other["state"], info_a["state"])
 
 
-def test_quadruped_uses_camera_2():
-    env = make_env("dmc-quadruped-run")
+def test_quadruped_uses_camera_2(make, raw_suite_env):
+    env = make("dmc-quadruped-run")
     assert env.unwrapped.camera_id == 2
     obs, _ = env.reset(seed=1)
     raw = raw_suite_env("quadruped", "run", seed=1)
     raw.reset()
     assert np.array_equal(obs[-3:], raw.physics.render(84, 84, camera_id=2).transpose(2, 0, 1))
     assert not np.array_equal(obs[-3:], raw.physics.render(84, 84, camera_id=0).transpose(2, 0, 1))
-    assert make_env("dmc-cheetah-run", **SMALL).unwrapped.camera_id == 0
+    assert make("dmc-cheetah-run", **SMALL).unwrapped.camera_id == 0
 
 
-def test_fast_render_is_close_to_normal_render():
-    normal, fast = make_env("dmc-cheetah-run"), make_env("dmc-cheetah-run", fast_render=True)
+def test_fast_render_is_close_to_normal_render(make):
+    normal, fast = make("dmc-cheetah-run"), make("dmc-cheetah-run", fast_render=True)
     obs_n, _ = normal.reset(seed=0)
     obs_f, _ = fast.reset(seed=0)
     action = np.full(6, 0.5, np.float32)
@@ -200,14 +221,15 @@ def test_fast_render_is_close_to_normal_render():
     assert 0 < diff.mean() < 3.0  # the flags change the image (no shadows), but barely
 
 
-def test_reach_duplo_matches_manipulation_load_and_truncates():
+def test_reach_duplo_matches_manipulation_load_and_truncates(make, request):
     from dm_control import manipulation
 
-    env = make_env("dmc-reach-duplo")
+    env = make("dmc-reach-duplo")
     assert env.spec.max_episode_steps == 125 and env.unwrapped.camera_id == "front_close"
     assert env.observation_space.shape == (9, 84, 84) and env.action_space.shape == (9,)
     assert "front_close" not in env.unwrapped.state_keys  # we render that camera ourselves, once
     reference = manipulation.load("reach_duplo_vision", seed=4)
+    request.addfinalizer(reference.physics.free)
     time_step = reference.reset()
     obs, info = env.reset(seed=4)
     assert np.array_equal(obs[-3:], time_step.observation["front_close"][0].transpose(2, 0, 1))
@@ -221,7 +243,7 @@ def test_reach_duplo_matches_manipulation_load_and_truncates():
         assert np.array_equal(obs[-3:], time_steps[-1].observation["front_close"][0].transpose(2, 0, 1))
     env.close()
 
-    fast = make_env("dmc-reach-duplo", fast_render=True)
+    fast = make("dmc-reach-duplo", fast_render=True)
     first, _ = fast.reset(seed=0)
     for t in range(1, 126):
         _, reward, terminated, truncated, _ = fast.step(fast.action_space.sample())
@@ -229,10 +251,10 @@ def test_reach_duplo_matches_manipulation_load_and_truncates():
     assert np.array_equal(fast.reset(seed=0)[0], first)  # reseeding rebuilds the same scene
 
 
-def test_dmc_env_passes_gymnasium_checker():
-    env = make_env("dmc-cheetah-run", **SMALL)
+def test_dmc_env_passes_gymnasium_checker(make):
+    env = make("dmc-cheetah-run", **SMALL)
     check_env(env.unwrapped, skip_render_check=False)
-    no_render = make_env("dmc-cheetah-run", render_mode=None, **SMALL)
+    no_render = make("dmc-cheetah-run", render_mode=None, **SMALL)
     no_render.reset(seed=0)
     assert no_render.render() is None
 
