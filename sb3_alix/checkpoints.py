@@ -1,6 +1,7 @@
-"""Resumable checkpoints: everything a run needs to continue as if it had never stopped (issue 7).
+"""Resumable checkpoints: everything a run needs to continue as if it had never stopped.
 
-A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` holding
+A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` (paths:
+:mod:`sb3_alix.runs.layout`) holding
 
 * ``model.zip``: SB3's save: the policy (with A-LIX's S and its Adam moments, which are buffers), every
   optimizer, and the algorithm's attributes (step and update counters, the schedules' progress, the
@@ -31,18 +32,15 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.utils import check_for_correct_spaces
 
 from sb3_alix import run_state
+from sb3_alix.runs import layout
+from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 
-CHECKPOINTS_DIR = "checkpoints"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint that can't be used: missing, truncated or corrupted files."""
-
-
-def _step_dir(folder: Path, step: int) -> Path:
-    return folder / f"step_{step:010d}"
 
 
 def _sha256(path: Path) -> str:
@@ -59,14 +57,6 @@ def _fsync(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
-def list_checkpoints(folder: str | Path) -> list[Path]:
-    """Checkpoint folders under ``folder`` (a run's ``checkpoints/``), oldest first."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        return []
-    return sorted(p for p in folder.iterdir() if p.is_dir() and p.name.startswith("step_"))
 
 
 def read_manifest(checkpoint: str | Path) -> dict[str, Any]:
@@ -112,8 +102,8 @@ def find_checkpoint(path: str | Path, fallback: bool = False) -> Path:
     if (path / MANIFEST).is_file():
         validate(path)
         return path
-    folder = path / CHECKPOINTS_DIR if (path / CHECKPOINTS_DIR).is_dir() else path
-    candidates = list_checkpoints(folder)
+    folder = layout.checkpoints_of(path)
+    candidates = layout.list_checkpoints(folder)
     if not candidates:
         raise CheckpointError(f"no checkpoints in {folder} (was the run started with --checkpoint-freq > 0?)")
     errors = []
@@ -138,8 +128,8 @@ def save_checkpoint(
     """Write the run's checkpoint at ``model.num_timesteps`` atomically; keep the newest ``keep``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    final = _step_dir(folder, model.num_timesteps)
-    partial = folder / f".{final.name}.partial-{os.getpid()}"
+    final = layout.step_dir(folder, model.num_timesteps)
+    partial = layout.partial_dir(final, os.getpid())
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir()
     model.save(partial / "model.zip")
@@ -169,7 +159,7 @@ def save_checkpoint(
         shutil.rmtree(final)
     os.rename(partial, final)
     _fsync(folder)
-    for old in list_checkpoints(folder)[: -max(keep, 1)]:
+    for old in layout.list_checkpoints(folder)[: -max(keep, 1)]:
         shutil.rmtree(old)
     return final
 
@@ -220,7 +210,10 @@ def _recursive_getattr(obj: Any, name: str) -> Any:
 
 
 class ResumableCheckpointCallback(BaseCallback):
-    """Checkpoint the run every ``save_freq`` agent steps into ``folder`` (see :func:`save_checkpoint`).
+    """Checkpoint the run every ``save_freq`` agent steps (0: never) into ``folder`` (see
+    :func:`save_checkpoint`), and at a SIGINT / SIGTERM recorded by ``interrupts``
+    (:mod:`sb3_alix.runs.interrupts`), after which it stops the run with
+    :class:`~sb3_alix.runs.interrupts.TrainingInterrupted`.
 
     It saves at the start of a rollout, where the previous rollout's transitions are stored and its
     gradient steps done, so a resumed ``learn()`` picks up exactly there. ``callbacks``: the run's other
@@ -234,26 +227,32 @@ class ResumableCheckpointCallback(BaseCallback):
         keep: int = 2,
         callbacks: list[BaseCallback] | None = None,
         verbose: int = 1,
+        interrupts: Interrupts | None = None,
     ) -> None:
         super().__init__(verbose)
-        if save_freq < 1 or keep < 1:
-            raise ValueError(f"save_freq and keep must be >= 1, got {save_freq} and {keep}")
+        if save_freq < 0 or keep < 1:
+            raise ValueError(f"save_freq must be >= 0 and keep >= 1, got {save_freq} and {keep}")
         self.save_freq, self.folder, self.keep = save_freq, Path(folder), keep
         self.run_callbacks = callbacks if callbacks is not None else []
+        self.interrupts = interrupts
         self._last_saved: int | None = None
 
     def _on_training_start(self) -> None:
         self._last_saved = self.model.num_timesteps  # nothing to save before the first new step
-        for partial in self.folder.glob(".step_*.partial-*"):  # left by a crash mid-write
+        for partial in layout.partial_dirs(self.folder):  # left by a crash mid-write
             shutil.rmtree(partial, ignore_errors=True)
 
     def _on_rollout_start(self) -> None:
         step = self.model.num_timesteps
-        if step // self.save_freq > self._last_saved // self.save_freq:
+        signum = self.interrupts.pending if self.interrupts is not None else None
+        due = self.save_freq > 0 and step // self.save_freq > self._last_saved // self.save_freq
+        if due or signum is not None:
             path = save_checkpoint(self.model, self.folder, self.run_callbacks, self.keep)
             self._last_saved = step
             if self.verbose:
                 print(f"checkpoint: {path}")
+            if signum is not None:
+                raise TrainingInterrupted(signum, path, step)
 
     def _on_step(self) -> bool:
         return True

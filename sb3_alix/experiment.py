@@ -1,51 +1,134 @@
-"""rl-zoo3's ExperimentManager with resumable checkpoints (:mod:`sb3_alix.checkpoints`), used by train.py.
+"""rl-zoo3's training steps for a checked train.py run (:class:`~sb3_alix.runs.options.RunPlan`), with
+resumable checkpoints (:mod:`sb3_alix.checkpoints`) and interrupt handling (:mod:`sb3_alix.runs.interrupts`).
 
-New runs write ``train_args.json`` (the train.py arguments) in the run folder and, with
-``checkpoint_freq > 0``, checkpoints under ``<run>/checkpoints``. A resumed run builds the same
-experiment from those arguments in the same run folder, loads the checkpoint into it and continues to
-the same total number of steps (``reset_num_timesteps=False``).
+:func:`run` does what ``rl_zoo3.train.train()`` does after parsing (seed, threads, W&B, the
+ExperimentManager's ``setup_experiment`` / ``learn`` / ``save_trained_model``, or the Optuna search),
+with :class:`ResumableExperimentManager`, which takes the already checked hyperparameters instead of
+reading the YAML again. New runs write ``train_args.json`` in the run folder and checkpoints under
+``<run>/checkpoints``; a resumed run builds the same experiment in the same run folder, loads the
+checkpoint into it and continues to the same total number of steps (``reset_num_timesteps=False``).
 """
 
 from __future__ import annotations
 
-import json
-import os
+import sys
+import time
+import uuid
+from collections import OrderedDict
+from contextlib import nullcontext
 from pathlib import Path
+from pprint import pprint
 from typing import Any
 
+import numpy as np
+import stable_baselines3 as sb3
+import torch as th
 from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import set_random_seed
 
-from sb3_alix.checkpoints import CHECKPOINTS_DIR, ResumableCheckpointCallback, restore_checkpoint
-
-TRAIN_ARGS = "train_args.json"
+from sb3_alix.checkpoints import ResumableCheckpointCallback, restore_checkpoint
+from sb3_alix.runs import layout
+from sb3_alix.runs.interrupts import Interrupts
+from sb3_alix.runs.options import RunPlan
+from sb3_alix.runs.validation import check_hyperparameters
+from sb3_alix.zoo import register_with_rl_zoo
 
 
 class ResumableExperimentManager(ExperimentManager):
-    """:param checkpoint_freq: agent steps between checkpoints (0: none).
+    """rl-zoo3's ExperimentManager for ``plan``.
+
+    :param checkpoint_freq: agent steps between checkpoints (0: only at an interrupt).
     :param keep_checkpoints: how many of the newest checkpoints to keep.
     :param train_argv: the train.py arguments, saved for ``--resume``.
     :param resume_from: a checkpoint folder to continue from (its run folder is reused), already
         checked by :func:`~sb3_alix.checkpoints.find_checkpoint`.
+    :param interrupts: the process's SIGINT / SIGTERM handlers (a checkpoint is written at a signal).
     """
 
     def __init__(
         self,
-        *args: Any,
+        plan: RunPlan,
         checkpoint_freq: int = 0,
         keep_checkpoints: int = 2,
         train_argv: list[str] | None = None,
         resume_from: Path | None = None,
-        **kwargs: Any,
+        interrupts: Interrupts | None = None,
     ) -> None:
-        super().__init__(*args, **kwargs)
+        args = plan.args
+        super().__init__(
+            args,
+            args.algo,
+            args.env,
+            args.log_folder,
+            "",  # TensorBoard: this run's own folder, set in learn()
+            plan.n_timesteps,
+            plan.eval_freq,
+            plan.eval_episodes,
+            args.save_freq,
+            None,  # hyperparameters: plan.hyperparams, see read_hyperparameters()
+            args.env_kwargs,
+            plan.eval_env_kwargs,
+            args.trained_agent,
+            args.optimize_hyperparameters,
+            args.storage,
+            args.study_name,
+            args.n_trials,
+            args.max_total_trials,
+            args.n_jobs,
+            args.sampler,
+            args.pruner,
+            args.optimization_log_path,
+            n_startup_trials=args.n_startup_trials,
+            n_evaluations=args.n_evaluations,
+            truncate_last_trajectory=args.truncate_last_trajectory,
+            uuid_str=f"_{uuid.uuid4()}" if args.uuid else "",
+            seed=args.seed,
+            log_interval=args.log_interval,
+            save_replay_buffer=args.save_replay_buffer,
+            verbose=args.verbose,
+            vec_env_type=args.vec_env,
+            n_eval_envs=args.n_eval_envs,
+            no_optim_plots=args.no_optim_plots,
+            device=args.device,
+            config=str(plan.config_file),
+            show_progress=not args.no_progress,
+            trial_id=args.trial_id,
+        )
+        self.plan = plan
         self.checkpoint_freq, self.keep_checkpoints = checkpoint_freq, keep_checkpoints
         self.train_argv = train_argv or []
         self.resume_from = resume_from
+        self.interrupts = interrupts
         if resume_from is not None:
-            self.save_path = str(run_folder_of(resume_from))
+            run = layout.run_folder_of(resume_from)
+            self.save_path = str(run)
             self.params_path = f"{self.save_path}/{self.env_name}"
+            self.tensorboard_dir = layout.resumed_tensorboard_dir(run, layout.read_train_args(run))
+        elif plan.tensorboard_root is not None:
+            self.tensorboard_dir = layout.tensorboard_dir(
+                plan.tensorboard_root, self.env_name, plan.algo_cls.__name__
+            )
+        else:
+            self.tensorboard_dir = None
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """rl-zoo3's, on the plan's checked hyperparameters (the YAML was read once, by the plan)."""
+        print(f"Hyperparameters from {self.config} and the command line:")
+        hyperparams = dict(self.plan.hyperparams)
+        if self.storage and self.study_name and self.trial_id:
+            print("Loading from Optuna study...")
+            hyperparams.update(self.load_trial(self.storage, self.study_name, self.trial_id))
+            hyperparams = check_hyperparameters(self.plan.algo_cls, hyperparams, self.plan.args.n_timesteps)
+        if "env_kwargs" in hyperparams and self.env_kwargs:  # the command line's env kwargs win
+            hyperparams["env_kwargs"] = self.env_kwargs
+            if self._eval_env_kwargs_args is None:
+                self.eval_env_kwargs = hyperparams["env_kwargs"]
+        saved_hyperparams = OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
+        pprint(saved_hyperparams)
+        return hyperparams, saved_hyperparams
 
     def _run_callbacks(self) -> list[BaseCallback]:
         return [
@@ -54,16 +137,16 @@ class ResumableExperimentManager(ExperimentManager):
 
     def create_callbacks(self) -> None:
         super().create_callbacks()
-        if self.checkpoint_freq > 0:
-            self.callbacks.append(
-                ResumableCheckpointCallback(
-                    save_freq=self.checkpoint_freq,
-                    folder=Path(self.save_path, CHECKPOINTS_DIR),
-                    keep=self.keep_checkpoints,
-                    callbacks=self._run_callbacks(),
-                    verbose=self.verbose,
-                )
+        self.callbacks.append(
+            ResumableCheckpointCallback(
+                save_freq=self.checkpoint_freq,
+                folder=layout.checkpoints_folder(self.save_path),
+                keep=self.keep_checkpoints,
+                callbacks=self._run_callbacks(),
+                verbose=self.verbose,
+                interrupts=self.interrupts,
             )
+        )
 
     def setup_experiment(self) -> tuple[BaseAlgorithm, dict[str, Any]] | None:
         results = super().setup_experiment()
@@ -78,32 +161,106 @@ class ResumableExperimentManager(ExperimentManager):
             print(
                 f"Resumed from {self.resume_from} at step {model.num_timesteps} of {self.n_timesteps}{exact}"
             )
+            if self.tensorboard_dir is not None:
+                print(f"TensorBoard continues in {self.tensorboard_dir}")
         return results
 
     def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
         if self.resume_from is not None:  # keep the files (and command) of the run's start
             return
         super()._save_config(saved_hyperparams)
-        saved = {"argv": self.train_argv, "cwd": os.getcwd()}  # relative paths in argv are from cwd
-        Path(self.save_path, TRAIN_ARGS).write_text(json.dumps(saved, indent=1))
+        layout.write_train_args(self.save_path, self.train_argv, self.tensorboard_dir)
 
     def learn(self, model: BaseAlgorithm) -> None:
-        if self.resume_from is None:
-            super().learn(model)
-            return
+        """rl-zoo3's ``learn`` in this run's TensorBoard folder; a resumed run continues to the total.
+        Unlike rl-zoo3's it lets interrupts through: the final model is saved only when training ends."""
         kwargs: dict[str, Any] = {"callback": self.callbacks}
         if self.log_interval > -1:
             kwargs["log_interval"] = self.log_interval
         elif self.log_interval < -1:
             kwargs["log_interval"] = None
+        if self.tensorboard_dir is not None:
+            formats = ["stdout", "tensorboard"] if self.verbose >= 1 else ["tensorboard"]
+            model.set_logger(configure(str(self.tensorboard_dir), formats))
         try:
-            model.learn(max(self.n_timesteps - model.num_timesteps, 0), reset_num_timesteps=False, **kwargs)
-        except KeyboardInterrupt:  # as rl-zoo3: the model is still saved
-            pass
+            if self.resume_from is None:
+                model.learn(self.n_timesteps, **kwargs)
+            else:
+                remaining = max(self.n_timesteps - model.num_timesteps, 0)
+                model.learn(remaining, reset_num_timesteps=False, **kwargs)
+        except BaseException:
+            for callback in self.callbacks:  # leave the terminal clean
+                if isinstance(callback, ProgressBarCallback) and hasattr(callback, "pbar"):
+                    callback.pbar.close()
+            raise
         finally:
             model.env.close()
+            model.logger.close()
 
 
-def run_folder_of(checkpoint: Path) -> Path:
-    """``<run>/checkpoints/step_N`` -> ``<run>``."""
-    return Path(checkpoint).resolve().parent.parent
+def run(
+    plan: RunPlan,
+    train_argv: list[str],
+    resume_from: Path | None = None,
+    interrupts: Interrupts | None = None,
+) -> tuple[ResumableExperimentManager, BaseAlgorithm | None]:
+    """Train (or search hyperparameters, with ``-optimize``) as ``rl_zoo3.train.train()`` does.
+
+    ``train_argv``: train.py's arguments, saved for ``--resume`` (with the seed when it was drawn).
+    Returns the manager and the trained model (None after a hyperparameter search)."""
+    args = plan.args
+    register_with_rl_zoo()
+    if args.seed is None:
+        args.seed = np.random.randint(2**32 - 1, dtype="int64").item()  # as rl-zoo3: random, printed
+        train_argv = [*train_argv, "--seed", str(args.seed)]
+    set_random_seed(args.seed)
+    if args.num_threads > 0:
+        th.set_num_threads(args.num_threads)
+    print("=" * 10, args.env, "=" * 10)
+    print(f"Seed: {args.seed}")
+    tracking = _start_wandb(plan) if args.track else None
+    manager = ResumableExperimentManager(
+        plan,
+        checkpoint_freq=args.checkpoint_freq,
+        keep_checkpoints=args.keep_checkpoints,
+        train_argv=train_argv,
+        resume_from=resume_from,
+        interrupts=interrupts,
+    )
+    results = manager.setup_experiment()
+    if results is None:
+        manager.hyperparameters_optimization()
+        return manager, None
+    model, saved_hyperparams = results
+    if tracking is not None:
+        args.saved_hyperparams = saved_hyperparams
+        tracking.config.setdefaults(vars(args))
+    with interrupts.deferred() if interrupts is not None else nullcontext():
+        manager.learn(model)
+        manager.save_trained_model(model)
+    if interrupts is not None and interrupts.pending is not None:
+        print("the signal came after the last step: the run is complete and its final model saved")
+    return manager, model
+
+
+def _start_wandb(plan: RunPlan):
+    """rl-zoo3's ``--track``: a Weights & Biases run that syncs TensorBoard (its root: runs/<name>)."""
+    import wandb
+
+    args = plan.args
+    args.command = " ".join(sys.orig_argv)
+    run_name = f"{args.env}__{args.algo}__{args.seed}__{int(time.time())}"
+    tags = [*args.wandb_tags, f"v{sb3.__version__}"]
+    tracking = wandb.init(
+        name=run_name,
+        project=args.wandb_project_name,
+        entity=args.wandb_entity,
+        group=args.wandb_group,
+        tags=tags,
+        config=vars(args),
+        sync_tensorboard=True,
+        monitor_gym=True,
+        save_code=True,
+    )
+    plan.tensorboard_root = Path("runs", run_name)
+    return tracking

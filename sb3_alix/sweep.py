@@ -4,7 +4,8 @@
         [--address auto | ray://HEAD:10001] [--cpus-per-run 1 --gpus-per-run 0.25] [--max-retries 2] \\
         [-- extra train.py arguments, e.g. -n 5000 -params batch_size:64]
 
-Each run is one ``train.py`` subprocess inside a Ray task that holds ``--cpus-per-run`` CPUs and
+Every run's train.py arguments are checked before Ray starts (as train.py checks them). Each run is
+one ``train.py`` subprocess inside a Ray task that holds ``--cpus-per-run`` CPUs and
 ``--gpus-per-run`` GPUs, with its own train.py log folder (``-f``)::
 
     <out>/<algo>/<env>/seed_<S>/
@@ -29,7 +30,6 @@ import argparse
 import itertools
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -41,11 +41,13 @@ from pathlib import Path
 import numpy as np
 
 from sb3_alix.checkpoints import CheckpointError, find_checkpoint
-from sb3_alix.experiment import TRAIN_ARGS
-from sb3_alix.zoo import check_algo, check_env_id
+from sb3_alix.envs import check_env_id
+from sb3_alix.runs import layout
+from sb3_alix.runs.layout import MARKER
+from sb3_alix.runs.options import parse, prepare
+from sb3_alix.runs.validation import check_algo
 
 TRAIN_SCRIPT = Path(__file__).resolve().parent.parent / "train.py"
-MARKER = "sweep_complete.json"
 # set by the sweep for every run; -uuid would change rl-zoo3's run folder name
 RESERVED_ARGS = ("--algo", "--env", "--seed", "-f", "--log-folder", "-uuid", "--uuid")
 RAY_MISSING = (
@@ -64,7 +66,7 @@ class RunSpec:
 
     def folder(self, out: Path) -> Path:
         """The run's train.py log folder ``<out>/<algo>/<env>/seed_<S>``."""
-        return out / self.algo / self.env / f"seed_{self.seed}"
+        return layout.seed_folder(out, self.algo, self.env, self.seed)
 
     def __str__(self) -> str:
         return f"{self.algo} {self.env} seed {self.seed}"
@@ -87,31 +89,9 @@ def grid(algos: Sequence[str], envs: Sequence[str], seeds: Sequence[int]) -> lis
     return [RunSpec(a, e, s) for s, e, a in itertools.product(seeds, envs, algos)]
 
 
-def zoo_run_dirs(folder: Path, algo: str, env: str) -> list[Path]:
-    """rl-zoo3's ``<algo>/<env>_<N>`` folders inside a run folder (one after a sweep attempt)."""
-    pattern = re.compile(rf"^{re.escape(env)}_\d+$")
-    parent = folder / algo
-    if not parent.is_dir():
-        return []
-    return sorted(p for p in parent.iterdir() if p.is_dir() and pattern.match(p.name))
-
-
-def seed_folders(out: Path, algo: str, env: str) -> dict[int, Path]:
-    """The run folders ``<out>/<algo>/<env>/seed_<S>`` on disk, by seed."""
-    parent = out / algo / env
-    if not parent.is_dir():
-        return {}
-    folders = {}
-    for path in parent.iterdir():
-        match = re.fullmatch(r"seed_(\d+)", path.name)
-        if match and path.is_dir():
-            folders[int(match.group(1))] = path
-    return dict(sorted(folders.items()))
-
-
 def final_eval(zoo_dir: Path) -> float | None:
     """Mean return of the last evaluation in ``evaluations.npz``; None without evaluations."""
-    path = zoo_dir / "evaluations.npz"
+    path = zoo_dir / layout.EVALUATIONS
     if not path.is_file():
         return None
     with np.load(path) as data:
@@ -139,13 +119,13 @@ def train_py_args(spec: RunSpec, out: Path, train_args: list[str]) -> list[str]:
 def resumable_run(spec: RunSpec, out: Path, train_args: list[str]) -> Path | None:
     """The rl-zoo3 run folder an earlier attempt left with a usable checkpoint and the same train.py
     arguments (``train.py --resume`` continues it), else None."""
-    zoo_dirs = zoo_run_dirs(spec.folder(out), spec.algo, spec.env)
+    zoo_dirs = layout.zoo_run_dirs(spec.folder(out), spec.algo, spec.env)
     if len(zoo_dirs) != 1:
         return None
     try:
-        saved = json.loads((zoo_dirs[0] / TRAIN_ARGS).read_text())["argv"]
+        saved = layout.read_train_args(zoo_dirs[0])["argv"]
         find_checkpoint(zoo_dirs[0], fallback=True)
-    except (OSError, ValueError, KeyError, CheckpointError):
+    except (OSError, ValueError, CheckpointError):
         return None
     return zoo_dirs[0] if saved == train_py_args(spec, out, train_args) else None
 
@@ -179,8 +159,8 @@ def run_attempt(spec: RunSpec, out: Path, train_args: list[str], train_script: P
     with open(folder / "train.log", mode) as stdout, open(folder / "train.err", mode) as stderr:
         returncode = subprocess.run(cmd, stdout=stdout, stderr=stderr, cwd=folder).returncode
     seconds = time.monotonic() - start
-    zoo_dirs = zoo_run_dirs(folder, spec.algo, spec.env)
-    model = zoo_dirs[0] / f"{spec.env}.zip" if len(zoo_dirs) == 1 else None
+    zoo_dirs = layout.zoo_run_dirs(folder, spec.algo, spec.env)
+    model = layout.final_model(zoo_dirs[0], spec.env) if len(zoo_dirs) == 1 else None
     if returncode != 0:
         error = f"exit code {returncode}"
     elif model is None or not model.is_file():
@@ -247,6 +227,9 @@ def _validate(args: argparse.Namespace, train_args: list[str]) -> None:
         raise ValueError(f"the sweep sets {', '.join(RESERVED_ARGS)} itself; remove {reserved} after --")
     if not args.train_script.is_file():
         raise ValueError(f"train script {args.train_script} does not exist")
+    if args.train_script.resolve() == TRAIN_SCRIPT:  # every run's arguments, checked as train.py does
+        for algo, env in itertools.product(args.algos, args.envs):
+            prepare(parse(train_py_args(RunSpec(algo, env, args.seeds[0]), args.out, train_args)))
 
 
 def _pending(specs: list[RunSpec], out: Path, train_args: list[str]) -> list[RunSpec]:

@@ -1,21 +1,16 @@
-"""rl-zoo3 integration: our algorithm keys, their Optuna samplers, and checks that run before
-any model is built (bad algo key, env id, action space or hyperparameter -> a clear error).
+"""rl-zoo3 integration: our algorithm keys, their Optuna samplers and configs, and what rl-zoo3's
+ExperimentManager does with hyperparameters itself (the checks are in :mod:`sb3_alix.runs.validation`).
 """
 
 from __future__ import annotations
 
-import difflib
-import inspect
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_alix.dqn_alix import DER, DQNALIX
-from sb3_alix.envs import check_env_id  # noqa: F401  (re-exported for train.py)
-from sb3_alix.schedules import parse_schedule
 from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug
 
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
@@ -29,21 +24,23 @@ ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
 }
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
 
-# keys rl-zoo3's ExperimentManager consumes itself before building the model
-ZOO_KEYS = {
-    "n_timesteps",
-    "n_envs",
-    "policy",
-    "normalize",
-    "frame_stack",
-    "env_wrapper",
-    "vec_env_wrapper",
-    "callback",
-    "monitor_kwargs",
-    "env_kwargs",
-    "noise_type",
-    "noise_std",
+# keys rl-zoo3's ExperimentManager consumes itself before building the model, with the types it reads
+# (wrappers and callbacks: a class path, or a list / dict of them with their kwargs). Its action noise
+# keys are left out: our algorithms take no ``action_noise``.
+_WRAPPERS = str | list | dict | None
+ZOO_KEYS: dict[str, Any] = {
+    "n_timesteps": int | float,
+    "n_envs": int,
+    "normalize": bool | str | dict,
+    "frame_stack": int,
+    "env_wrapper": _WRAPPERS,
+    "vec_env_wrapper": _WRAPPERS,
+    "callback": _WRAPPERS,
+    "monitor_kwargs": dict | str,
+    "env_kwargs": dict,
 }
+# keys whose string values rl-zoo3 evaluates as Python (e.g. "dict(hidden_dim=256)" in the configs)
+ZOO_EVALUATED = ("policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs")
 
 
 def sample_td3_alix_params(trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -88,49 +85,26 @@ def default_config(algo: str) -> Path:
     return CONFIG_DIR / f"{algo}.yml"
 
 
-def check_algo(algo: str) -> type[BaseAlgorithm]:
-    if algo in ALGORITHMS:
-        return ALGORITHMS[algo]
-    close = difflib.get_close_matches(algo, ALGORITHMS, n=3)
-    hint = f" Did you mean {', '.join(close)}?" if close else ""
-    raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGORITHMS)}.{hint}")
-
-
-def check_action_space(algo_cls: type[BaseAlgorithm], env_id: str) -> None:
-    """The env's action space must be one the algorithm handles (checked before anything is trained)."""
-    needed = getattr(algo_cls, "action_space_type", None)
-    if needed is None:
-        return
-    env = gym.make(env_id)
-    space = env.action_space
-    env.close()
-    if not isinstance(space, needed):
-        fits = [key for key, cls in ALGORITHMS.items() if isinstance(space, cls.action_space_type)]
-        raise ValueError(
-            f"{algo_cls.__name__} needs a {needed.__name__} action space but {env_id} has {space}; "
-            f"algorithms for it: {', '.join(fits) or 'none here'}"
-        )
-
-
-def config_for(config_file: Path, env_id: str) -> dict[str, Any]:
-    """The hyperparameters rl-zoo3 will pick for ``env_id`` (its own lookup order)."""
+def read_config(config_file: str | Path) -> dict[str, Any]:
+    """The hyperparameter table of a YAML config (``{env id or 'default': {key: value}}``)."""
+    config_file = Path(config_file)
+    if not config_file.is_file():
+        raise ValueError(f"config file {config_file} does not exist")
+    if config_file.suffix not in (".yml", ".yaml"):
+        raise ValueError(f"config file {config_file}: train.py reads YAML configs (.yml, .yaml)")
     with open(config_file) as f:
         table = yaml.safe_load(f)
+    if not isinstance(table, dict):
+        raise ValueError(f"config file {config_file} is not a YAML mapping of env ids to hyperparameters")
+    return table
+
+
+def config_for(config_file: str | Path, env_id: str, table: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The hyperparameters rl-zoo3 picks for ``env_id`` from ``config_file`` (its own lookup order);
+    ``table``: the file's contents when already read (:func:`read_config`)."""
+    table = read_config(config_file) if table is None else table
     if env_id in table:
         return dict(table[env_id])
     if "default" in table:
         return dict(table["default"])
     raise ValueError(f"{config_file} has no entry for {env_id!r} and no 'default' entry")
-
-
-def check_hyperparameters(algo_cls: type[BaseAlgorithm], hyperparams: dict[str, Any]) -> None:
-    """Every key must be a constructor argument of ``algo_cls`` or an rl-zoo3 key."""
-    valid = set(inspect.signature(algo_cls.__init__).parameters) - {"self", "env", "_init_setup_model"}
-    valid |= ZOO_KEYS
-    for key in hyperparams:
-        if key not in valid:
-            close = difflib.get_close_matches(key, valid, n=3)
-            hint = f"; did you mean {', '.join(close)}?" if close else ""
-            raise ValueError(f"unknown hyperparameter {key!r} for {algo_cls.__name__}{hint}")
-    if "std_schedule" in hyperparams:
-        parse_schedule(hyperparams["std_schedule"])

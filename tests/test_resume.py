@@ -24,12 +24,12 @@ from sb3_alix.checkpoints import (
     CheckpointError,
     ResumableCheckpointCallback,
     find_checkpoint,
-    list_checkpoints,
     restore_checkpoint,
     save_checkpoint,
     validate,
 )
 from sb3_alix.dqn_alix import DQNALIX
+from sb3_alix.runs import checkpoint_step, list_checkpoints
 from sb3_alix.td3_alix import TD3ALIX
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -107,7 +107,7 @@ def test_resumed_run_is_bitwise_equal_to_the_uninterrupted_one(agent, tmp_path):
     model, evaluation, checkpoints = build(agent, tmp_path / "a")
     model.learn(total, callback=[evaluation, checkpoints])
     saved = list_checkpoints(tmp_path / "a")
-    assert [int(p.name[5:]) for p in saved] == [120, 240, 360]
+    assert [checkpoint_step(p) for p in saved] == [120, 240, 360]
 
     resumed, evaluation2, checkpoints2 = build(agent, tmp_path / "b")
     restore_checkpoint(resumed, saved[1], [evaluation2])
@@ -280,7 +280,7 @@ def test_restored_state_equals_the_last_checkpoint(killed_run):
 def test_resume_continues_to_the_same_total(killed_run):
     folder, run_dir = killed_run
     checkpoint = find_checkpoint(run_dir)
-    step = int(checkpoint.name[5:])
+    step = checkpoint_step(checkpoint)
     result = subprocess.run(
         [sys.executable, str(ROOT / "train.py"), "--resume", str(run_dir), "--no-progress"],
         cwd=folder,

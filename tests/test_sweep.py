@@ -82,6 +82,20 @@ def test_grid_covers_every_algo_first_for_each_seed(tmp_path: Path) -> None:
         (["der"], ["pixel-reach"], [0, 0], [], "--seeds has duplicates"),
         (["der"], ["pixel-reach"], [0], ["--address", "auto"], "--num-cpus sizes the local Ray runtime"),
         (["der"], ["pixel-reach"], [0], ["--", "-f", "x"], r"remove \['-f'\] after --"),
+        (
+            ["td3_alix"],
+            ["pixel-reach"],
+            [0],
+            ["--", "-params", "batch_size:0"],
+            r"batch_size = 0 \(from -params\)",
+        ),
+        (
+            ["der"],
+            ["pixel-reach-discrete"],
+            [0],
+            ["--", "-n", "100"],
+            "learning_starts = 1600 .* not below the run's 100",
+        ),
     ],
 )
 def test_bad_arguments_fail_before_ray_starts(

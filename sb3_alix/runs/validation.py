@@ -1,0 +1,421 @@
+"""Checks of a train.py run's inputs, all before any env or model is built.
+
+Each error is one ``ValueError`` line naming the parameter, its value (and where it was set) and what
+is allowed. Hyperparameters are checked per algorithm:
+
+* the key must be a constructor argument of the algorithm (or a key rl-zoo3 consumes itself,
+  :data:`sb3_alix.zoo.ZOO_KEYS`); ``policy_kwargs`` keys must be arguments of the policy's
+  constructor and ``encoder_kwargs`` keys of :class:`~sb3_alix.extractors.ALIXCnn`'s;
+* the value's type must match the constructor's annotation (``int``, ``float``, ``bool``, unions,
+  ``tuple[int, str]``, ``type[...]``, ...): ``batch_size: 2.5`` and ``batch_size: '32'`` are refused;
+* numbers must lie in :data:`RANGES` (the one table of ranges: signatures carry no bounds), strings in
+  :data:`CHOICES`, schedules must parse;
+* cross-checks: ``batch_size <= buffer_size``, ``learning_starts`` < the run's total steps,
+  ``v_min < v_max``.
+"""
+
+from __future__ import annotations
+
+import collections.abc
+import difflib
+import inspect
+import sys
+import types
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.type_aliases import TrainFrequencyUnit
+
+from sb3_alix.envs.registration import action_space_type
+from sb3_alix.extractors import ARCHITECTURES, REGULARIZERS, ALIXCnn
+from sb3_alix.layers import PRESETS
+from sb3_alix.schedules import parse_schedule
+from sb3_alix.zoo import ALGORITHMS, ZOO_EVALUATED, ZOO_KEYS
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """An interval of numbers, plus ``also``: single values allowed outside it (meaning ``note``)."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    also: tuple[int, ...] = ()
+    note: str = ""
+
+    def allows(self, value: float) -> bool:
+        if value in self.also:
+            return True
+        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
+            return False
+        return not (self.high is not None and (value > self.high or (self.high_open and value == self.high)))
+
+    def __str__(self) -> str:
+        if self.low is not None and self.high is not None:
+            text = f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+        elif self.low is not None:
+            text = f"{'>' if self.low_open else '>='} {self.low:g}"
+        else:
+            text = f"{'<' if self.high_open else '<='} {self.high:g}"
+        if self.also:
+            text += f", or {' or '.join(map(str, self.also))} ({self.note})"
+        return text
+
+
+AT_LEAST_0 = Bounds(0)
+AT_LEAST_1 = Bounds(1)
+POSITIVE = Bounds(0, low_open=True)
+UNIT = Bounds(0, 1)
+
+# bounds of every numeric hyperparameter, whichever constructor takes it
+RANGES: dict[str, Bounds] = {
+    "n_timesteps": AT_LEAST_1,
+    "n_envs": AT_LEAST_1,
+    "frame_stack": AT_LEAST_1,
+    "learning_rate": POSITIVE,
+    "adam_eps": POSITIVE,
+    "buffer_size": AT_LEAST_1,
+    "learning_starts": AT_LEAST_0,
+    "batch_size": AT_LEAST_1,
+    "tau": Bounds(0, 1, low_open=True),
+    "gamma": UNIT,
+    "train_freq": AT_LEAST_1,
+    "gradient_steps": Bounds(1, also=(-1,), note="as many as the env steps collected"),
+    "target_update_interval": AT_LEAST_1,
+    "n_steps": AT_LEAST_1,
+    "obs_frame_stack": AT_LEAST_1,
+    "std_clip": POSITIVE,
+    "max_grad_norm": POSITIVE,
+    "per_alpha": UNIT,
+    "per_beta0": UNIT,
+    "exploration_fraction": UNIT,
+    "exploration_initial_eps": UNIT,
+    "exploration_final_eps": UNIT,
+    "stats_window_size": AT_LEAST_1,
+    "features_dim": AT_LEAST_1,
+    "hidden_dim": AT_LEAST_1,
+    "n_atoms": Bounds(2),
+    "sigma0": AT_LEAST_0,
+    "lix_shift": AT_LEAST_0,
+    "shift_pad": AT_LEAST_0,
+}
+# the strings some arguments take, from the modules that define them
+CHOICES: dict[str, tuple[str, ...]] = {
+    "regularizer": REGULARIZERS,
+    "arch": tuple(ARCHITECTURES),
+    "preset": tuple(PRESETS),
+}
+# schedules given as strings, checked by their parser
+SCHEDULES: dict[str, Callable[[Any], Any]] = {"std_schedule": parse_schedule}
+# nested kwargs and the constructor they go to (policy_kwargs: the algorithm's policy)
+NESTED: dict[str, type] = {"encoder_kwargs": ALIXCnn}
+# constructor arguments that are not hyperparameters (the experiment sets them)
+NOT_HYPERPARAMETERS = {
+    "self",
+    "env",
+    "_init_setup_model",
+    "tensorboard_log",
+    "verbose",
+    "seed",
+    "device",
+    "observation_space",
+    "action_space",
+    "lr_schedule",
+}
+
+
+def check_algo(algo: str) -> type[BaseAlgorithm]:
+    """The class of algorithm key ``algo``; an unknown key names the closest ones."""
+    if algo in ALGORITHMS:
+        return ALGORITHMS[algo]
+    close = difflib.get_close_matches(algo, ALGORITHMS, n=3)
+    hint = f" Did you mean {', '.join(close)}?" if close else ""
+    raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGORITHMS)}.{hint}")
+
+
+def check_action_space(algo_cls: type[BaseAlgorithm], env_id: str) -> None:
+    """The env's action space must be one the algorithm handles. Our ids are looked up in their
+    registration; another gymnasium id is built once to read its space."""
+    needed = getattr(algo_cls, "action_space_type", None)
+    if needed is None:
+        return
+    family = action_space_type(env_id)
+    if family is None:
+        env = gym.make(env_id)
+        family = type(env.action_space)
+        env.close()
+    if not issubclass(family, needed):
+        fits = [key for key, cls in ALGORITHMS.items() if issubclass(family, cls.action_space_type)]
+        raise ValueError(
+            f"{algo_cls.__name__} needs a {needed.__name__} action space but {env_id} has a "
+            f"{family.__name__} one; algorithms for it: {', '.join(fits) or 'none here'}"
+        )
+
+
+# ---------------------------------------------------------------- types from annotations
+def _annotations(target: Callable) -> dict[str, Any]:
+    """``{argument: annotation}`` of ``target``'s signature, string annotations evaluated in its module
+    (one that can't be evaluated, e.g. a name imported only for type checkers, is left unchecked)."""
+    function = target.__init__ if isinstance(target, type) else target
+    module_globals = vars(sys.modules[function.__module__])
+    hints = {}
+    for name, parameter in inspect.signature(function).parameters.items():
+        if name in NOT_HYPERPARAMETERS or parameter.kind in (parameter.VAR_POSITIONAL, parameter.VAR_KEYWORD):
+            continue
+        annotation = parameter.annotation
+        if isinstance(annotation, str):
+            try:
+                annotation = eval(annotation, module_globals)  # noqa: S307 (the module's own annotation)
+            except Exception:  # noqa: BLE001
+                annotation = Any
+        hints[name] = Any if annotation is inspect.Parameter.empty else annotation
+    return hints
+
+
+def matches(value: Any, annotation: Any) -> bool:
+    """Whether ``value`` has the type ``annotation`` describes (bool is not an int here)."""
+    if annotation is Any:
+        return True
+    if annotation is None or annotation is type(None):
+        return value is None
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        return any(matches(value, arg) for arg in args)
+    if annotation is bool:
+        return isinstance(value, bool)
+    if annotation is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if annotation is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if origin is tuple:
+        if not isinstance(value, tuple):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(matches(v, args[0]) for v in value)
+        return len(value) == len(args) and all(matches(v, a) for v, a in zip(value, args, strict=True))
+    if origin is dict:
+        return isinstance(value, dict) and (
+            not args or all(matches(k, args[0]) and matches(v, args[1]) for k, v in value.items())
+        )
+    if origin is list:
+        return isinstance(value, list) and (not args or all(matches(v, args[0]) for v in value))
+    if origin is type:
+        return isinstance(value, type) and (
+            not args or not isinstance(args[0], type) or issubclass(value, args[0])
+        )
+    if origin is collections.abc.Callable or annotation is collections.abc.Callable:
+        return callable(value)
+    if isinstance(annotation, type):
+        return isinstance(value, annotation)
+    return True  # a form this checker does not read
+
+
+def describe(annotation: Any) -> str:
+    """``annotation`` in words, e.g. ``int | tuple[int, str]`` -> ``an int or a tuple (int, str)``."""
+    if annotation is None or annotation is type(None):
+        return "None"
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(describe(arg) for arg in args)
+    names = {bool: "a bool (True/False)", int: "an int", float: "a number", str: "a string (quoted)"}
+    if annotation in names:
+        return names[annotation]
+    if origin is tuple:
+        return f"a tuple ({', '.join(getattr(a, '__name__', str(a)) for a in args)})"
+    if origin is dict or annotation is dict:
+        return "a dict"
+    if origin is list or annotation is list:
+        return "a list"
+    if origin is type:
+        return f"a subclass of {getattr(args[0], '__name__', args[0])}" if args else "a class"
+    if origin is collections.abc.Callable or annotation is collections.abc.Callable:
+        return "a schedule (callable)"
+    if annotation is th.device:
+        return "a torch.device"
+    return getattr(annotation, "__name__", str(annotation))
+
+
+def _allowed(name: str, annotation: Any) -> str:
+    text = describe(annotation)
+    if name in RANGES:
+        text += f" {RANGES[name]}" if annotation in (int, float) else f" (numbers {RANGES[name]})"
+    if name in CHOICES:
+        text = f"one of {', '.join(map(repr, CHOICES[name]))}" + (
+            " or None" if matches(None, annotation) else ""
+        )
+    return text
+
+
+# ---------------------------------------------------------------- hyperparameters
+def _zoo_eval(name: str, value: str, where: str) -> Any:
+    """A string rl-zoo3 would evaluate, evaluated the same way (in its ExperimentManager's namespace)."""
+    from rl_zoo3 import exp_manager
+
+    try:
+        return eval(value, vars(exp_manager))  # noqa: S307 (rl-zoo3's config convention)
+    except Exception as error:  # noqa: BLE001
+        raise ValueError(
+            f"{name} = {value!r}{where}: not a Python expression ({type(error).__name__}: {error})"
+        ) from None
+
+
+def _check_value(name: str, value: Any, annotation: Any, where: str, prefix: str = "") -> Any:
+    """``value`` checked against ``annotation``, :data:`RANGES` and :data:`CHOICES`; returns it, with
+    rl-zoo3's string forms (schedules ``lin_<x>``, ``train_freq`` lists) accepted as rl-zoo3 reads them."""
+    label = f"{prefix}{name}"
+
+    def fail(problem: str | None = None) -> ValueError:
+        return ValueError(f"{label} = {value!r}{where}: {problem or 'must be ' + _allowed(name, annotation)}")
+
+    if name in SCHEDULES and isinstance(value, str):
+        try:
+            SCHEDULES[name](value)
+        except ValueError as error:
+            raise fail(str(error)) from None
+        return value
+    if isinstance(value, str) and not matches(value, annotation) and matches(lambda p: p, annotation):
+        from rl_zoo3.exp_manager import ExperimentManager  # rl-zoo3's schedule strings, e.g. lin_0.001
+
+        try:
+            converted = ExperimentManager._preprocess_schedules({name: value})[name]
+        except (ValueError, TypeError):
+            raise fail(f"must be {_allowed(name, annotation)}, or rl-zoo3's 'lin_<initial value>'") from None
+        if isinstance(converted, str):
+            raise fail()
+        return value
+    if name == "train_freq" and isinstance(value, list):
+        value = tuple(value)  # rl-zoo3 turns YAML lists into tuples
+    if not matches(value, annotation):
+        raise fail()
+    if name == "train_freq" and isinstance(value, tuple):
+        units = [unit.value for unit in TrainFrequencyUnit]
+        if value[1] not in units or not RANGES[name].allows(value[0]):
+            raise fail(f"must be an int {RANGES[name]} or (int {RANGES[name]}, one of {units})")
+    elif isinstance(value, (int, float)) and not isinstance(value, bool) and name in RANGES:
+        if not RANGES[name].allows(value):
+            raise fail(f"must be {RANGES[name]} ({describe(annotation)})")
+    elif isinstance(value, str) and name in CHOICES and value not in CHOICES[name]:
+        raise fail()
+    return value
+
+
+def _check_kwargs(
+    target: Callable, kwargs: dict[str, Any], owner: str, where: str, prefix: str = ""
+) -> dict[str, Any]:
+    annotations = _annotations(target)
+    checked = {}
+    for name, value in kwargs.items():
+        if name not in annotations:
+            close = difflib.get_close_matches(name, annotations, n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else f"; valid: {', '.join(annotations)}"
+            raise ValueError(f"unknown {prefix or 'hyperparameter '}{name!r} for {owner}{where}{hint}")
+        value = _check_value(name, value, annotations[name], where, prefix)
+        if name in NESTED and isinstance(value, dict):
+            value = _check_kwargs(NESTED[name], value, NESTED[name].__name__, where, f"{prefix}{name}.")
+        checked[name] = value
+    return checked
+
+
+def _policy_class(algo_cls: type[BaseAlgorithm], policy: Any, where: str) -> type:
+    if isinstance(policy, type):
+        return policy
+    if policy in algo_cls.policy_aliases:
+        return algo_cls.policy_aliases[policy]
+    if isinstance(policy, str) and "." in policy:
+        from rl_zoo3.utils import get_class_by_name
+
+        try:
+            return get_class_by_name(policy)
+        except (ImportError, AttributeError, ValueError) as error:
+            raise ValueError(f"policy = {policy!r}{where}: cannot be imported ({error})") from None
+    raise ValueError(
+        f"policy = {policy!r}{where}: must be one of {', '.join(map(repr, algo_cls.policy_aliases))} "
+        "or a class path (module.Class)"
+    )
+
+
+def check_hyperparameters(
+    algo_cls: type[BaseAlgorithm],
+    hyperparams: dict[str, Any],
+    total_steps: int | None = None,
+    sources: dict[str, str] | None = None,
+) -> dict[str, Any]:
+    """Check every hyperparameter of a run of ``algo_cls`` and return them with the strings rl-zoo3
+    evaluates (:data:`~sb3_alix.zoo.ZOO_EVALUATED`) evaluated. ``total_steps``: the run's budget (-n),
+    if not ``hyperparams["n_timesteps"]``; ``sources``: where each key was set, for the messages."""
+    sources = sources or {}
+    where = {key: f" ({source})" if source else "" for key, source in sources.items()}
+    annotations = _annotations(algo_cls)
+    unknown = [key for key in hyperparams if key not in annotations and key not in ZOO_KEYS]
+    if unknown:
+        key = unknown[0]
+        close = difflib.get_close_matches(key, [*annotations, *ZOO_KEYS], n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown hyperparameter {key!r} for {algo_cls.__name__}{where.get(key, '')}{hint}")
+    checked: dict[str, Any] = {}
+    for key, value in hyperparams.items():
+        at = where.get(key, "")
+        if key in ZOO_EVALUATED and isinstance(value, str):
+            value = _zoo_eval(key, value, at)
+        if key == "policy":
+            checked[key] = value
+        elif key != "policy_kwargs":  # checked below, against the policy's constructor
+            checked[key] = _check_value(key, value, ZOO_KEYS.get(key, annotations.get(key)), at)
+    defaults = _defaults(algo_cls)
+    policy_cls = _policy_class(
+        algo_cls, hyperparams.get("policy", defaults["policy"]), where.get("policy", "")
+    )
+    if "policy_kwargs" in hyperparams:
+        at = where.get("policy_kwargs", "")
+        kwargs = hyperparams["policy_kwargs"]
+        if isinstance(kwargs, str):
+            kwargs = _zoo_eval("policy_kwargs", kwargs, at)
+        kwargs = _check_value("policy_kwargs", kwargs, annotations["policy_kwargs"], at)
+        if kwargs is not None:
+            kwargs = _check_kwargs(policy_cls, kwargs, policy_cls.__name__, at, "policy_kwargs.")
+        checked["policy_kwargs"] = kwargs
+    where = {key: f" ({algo_cls.__name__}'s default)" for key in defaults} | where
+    _cross_check({**defaults, **checked}, _defaults(policy_cls), total_steps, where)
+    return checked
+
+
+def _defaults(algo_cls: type[BaseAlgorithm]) -> dict[str, Any]:
+    return {
+        name: p.default
+        for name, p in inspect.signature(algo_cls.__init__).parameters.items()
+        if p.default is not inspect.Parameter.empty
+    }
+
+
+def _cross_check(
+    hyperparams: dict[str, Any],
+    policy_defaults: dict[str, Any],
+    total_steps: int | None,
+    where: dict[str, str],
+) -> None:
+    """``hyperparams``: the run's, constructor defaults included."""
+    batch, buffer = hyperparams.get("batch_size"), hyperparams.get("buffer_size")
+    if batch is not None and buffer is not None and batch > buffer:
+        raise ValueError(
+            f"batch_size = {batch}{where.get('batch_size', '')} is larger than buffer_size = {buffer}"
+            f"{where.get('buffer_size', '')}: batch_size must be <= buffer_size"
+        )
+    total = total_steps if total_steps is not None else hyperparams.get("n_timesteps")
+    starts = hyperparams.get("learning_starts")
+    if total is not None and starts is not None and starts >= total:
+        raise ValueError(
+            f"learning_starts = {starts}{where.get('learning_starts', '')} is not below the run's {int(total)} "
+            "total steps (-n / n_timesteps): the agent would never learn; learning_starts must be < the total"
+        )
+    policy_kwargs = {**policy_defaults, **(hyperparams.get("policy_kwargs") or {})}
+    if "v_min" in policy_kwargs and not policy_kwargs["v_min"] < policy_kwargs["v_max"]:
+        raise ValueError(
+            f"policy_kwargs.v_min = {policy_kwargs['v_min']} and v_max = {policy_kwargs['v_max']}"
+            f"{where.get('policy_kwargs', '')}: need v_min < v_max"
+        )

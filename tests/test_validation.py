@@ -1,0 +1,178 @@
+"""train.py's inputs are checked before any env or model is built; each error is one line naming the
+parameter, the bad value and what is allowed."""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import gymnasium.envs.registration as registration
+import pytest
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_alix.envs.registration import FIXTURE_TASKS, action_space_type
+from sb3_alix.runs import options, validation
+from sb3_alix.td3_alix import TD3ALIX
+from sb3_alix.zoo import ALGORITHMS
+
+ROOT = Path(__file__).resolve().parent.parent
+spec = importlib.util.spec_from_file_location("train_cli", ROOT / "train.py")
+train_cli = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(train_cli)
+
+TINY = ["--env", "pixel-reach", "-params", "learning_starts:10", "buffer_size:100", "batch_size:8"]
+
+
+@pytest.fixture
+def built(monkeypatch) -> list[str]:
+    """What was built while the test ran: env ids given to gymnasium's make, algorithm classes."""
+    made: list[str] = []
+    real_make, real_init = registration.make, BaseAlgorithm.__init__
+
+    def make(env_id, *args, **kwargs):
+        made.append(str(getattr(env_id, "id", env_id)))
+        return real_make(env_id, *args, **kwargs)
+
+    def init(self, *args, **kwargs):
+        made.append(type(self).__name__)
+        real_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(registration, "make", make)
+    monkeypatch.setattr(gym, "make", make)
+    monkeypatch.setattr(BaseAlgorithm, "__init__", init)
+    return made
+
+
+CASES = [
+    # issue case 1: a non-positive budget
+    (["-n", "0"], "argument -n/--n-timesteps: 0 is not allowed; it must be an int >= 1"),
+    (["-n", "-5"], "argument -n/--n-timesteps: -5 is not allowed; it must be an int >= 1"),
+    # case 5
+    (["-params", "batch_size:0"], "batch_size = 0 (from -params): must be >= 1 (an int)"),
+    # case 7: types
+    (["-params", "batch_size:abc"], "batch_size = 'abc' is not a Python value (NameError"),
+    (["-params", "batch_size:-1"], "batch_size = -1 (from -params): must be >= 1 (an int)"),
+    (["-params", "batch_size:2.5"], "batch_size = 2.5 (from -params): must be an int >= 1"),
+    (["-params", "batch_size:'32'"], "batch_size = '32' (from -params): must be an int >= 1"),
+    (["-params", "train_freq:0"], "train_freq = 0 (from -params): must be >= 1 (an int or a tuple (int, str))"),
+    (["-params", "train_freq:(2,'epoch')"], "train_freq = (2, 'epoch') (from -params): must be an int >= 1 or"),
+    (["-params", "lix_in_target:1"], "lix_in_target = 1 (from -params): must be a bool (True/False)"),
+    (["-params", "regularizer:'alx'"], "regularizer = 'alx' (from -params): must be one of 'alix', 'lix'"),
+    (["-params", "learning_rate:'fast'"], "learning_rate = 'fast' (from -params): must be a number or a schedule (callable) (numbers > 0), or rl-zoo3's"),
+    (["-params", "std_schedule:'linear(1,2)'"], "schedule 'linear(1,2)'"),
+    (["-params", "policy_kwargs:dict(hidden_dim=0)"], "policy_kwargs.hidden_dim = 0 (from -params): must be >= 1"),
+    (
+        ["-params", "policy_kwargs:dict(encoder_kwargs=dict(preset='atrai'))"],
+        "policy_kwargs.encoder_kwargs.preset = 'atrai' (from -params): must be one of",
+    ),
+    (["-params", "policy_kwargs:dict(hiden_dim=32)"], "unknown policy_kwargs.'hiden_dim' for TD3ALIXPolicy"),
+    (["-params", "policy:'MlpPolicy'"], "policy = 'MlpPolicy' (from -params): must be one of 'CnnPolicy'"),
+    # case 7: ranges and cross-checks
+    (["-params", "tau:2"], "tau = 2 (from -params): must be in (0, 1] (a number)"),
+    (["-params", "tau:0"], "tau = 0 (from -params): must be in (0, 1] (a number)"),
+    (["-params", "gamma:1.5"], "gamma = 1.5 (from -params): must be in [0, 1] (a number)"),
+    (["-params", "gradient_steps:0"], "gradient_steps = 0 (from -params): must be >= 1, or -1 (as many"),
+    (["-params", "buffer_size:10", "batch_size:32"], "batch_size = 32 (from -params) is larger than buffer_size = 10"),
+    (["-n", "300", "-params", "learning_starts:500"], "learning_starts = 500 (from -params) is not below the run's 300"),
+    (["-n", "300", "-params", "batch_size:8"], "learning_starts = 2000 (TD3ALIX's default) is not below the run's 300"),
+    (["--algo", "der", "--env", "pixel-reach-discrete", "-params", "policy_kwargs:dict(v_min=5.0, v_max=1.0)"],
+     "policy_kwargs.v_min = 5.0 and v_max = 1.0 (from -params): need v_min < v_max"),
+    (["--algo", "der", "--env", "pixel-reach-discrete", "-params", "tau:0.5"], "unknown hyperparameter 'tau' for DER"),
+    (["--algo", "der", "--env", "pixel-reach-discrete", "-params", "target_update_interval:0"],
+     "target_update_interval = 0 (from -params): must be >= 1 (an int)"),
+    (["--eval-episodes", "0"], "argument --eval-episodes: 0 is not allowed; it must be an int >= 1"),
+    (["--eval-freq", "0"], "argument --eval-freq: 0 is not allowed; it must be an int >= 1, or -1 (none)"),
+    (["--save-freq", "0"], "argument --save-freq: 0 is not allowed"),
+    (["--checkpoint-freq", "-5"], "argument --checkpoint-freq: -5 is not allowed; it must be an int >= 0"),
+    (["--keep-checkpoints", "0"], "argument --keep-checkpoints: 0 is not allowed; it must be an int >= 1"),
+    (["--seed", "-3"], "argument --seed: -3 is not allowed; it must be an int in [0, 4.29497e+09]"),
+    (["--seed", "x"], "argument --seed: 'x' is not an int"),
+    (["--env-kwargs", "grayscale"], "argument --env-kwargs: 'grayscale' is not key:value"),
+    # kept from before: names, ids, files, action spaces
+    (["--algo", "td3_alx"], "unknown algorithm 'td3_alx'; valid: td3_alix"),
+    (["--algo", "ppo"], "unknown algorithm 'ppo'"),
+    (["--env", "dmc-cheetah-runn"], "closest valid ids: dmc-cheetah-run"),
+    (["-params", "batchsize:64"], "unknown hyperparameter 'batchsize' for TD3ALIX (from -params); did you mean batch_size"),
+    (["-conf", "missing.yml"], "config file missing.yml does not exist"),
+    (["--env", "pixel-reach-discrete"], "TD3ALIX needs a Box action space but pixel-reach-discrete has a Discrete"),
+    (["--algo", "der", "--env", "pixel-reach"], "DER needs a Discrete action space but pixel-reach has a Box one"),
+    (["--env", "dmc-cheetah-run", "--algo", "dqn_alix"], "DQNALIX needs a Discrete action space"),
+    (["--resume", "x", "--algo", "der"], "--resume continues a run with its own arguments; drop --env -params -f --algo"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("argv,message", CASES, ids=[" ".join(a) for a, _ in CASES])
+def test_bad_input_is_one_line_before_anything_is_built(argv, message, built, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    start = time.perf_counter()
+    status = train_cli.main([*TINY, "-f", str(tmp_path / "logs"), *argv])
+    seconds = time.perf_counter() - start
+    err = capsys.readouterr().err
+    assert status == 2
+    assert err.count("\n") == 1 and err.startswith("train.py: error: "), err
+    assert message in err, err
+    assert built == [], f"built {built} before the error"
+    assert not (tmp_path / "logs").exists()
+    assert seconds < 5, f"the error took {seconds:.1f} s"
+
+
+def test_good_input_is_accepted_with_real_values(tmp_path):
+    plan = options.prepare(
+        options.parse([*TINY, "policy_kwargs:dict(hidden_dim=32)", "train_freq:[1,'step']"])
+    )
+    hp = plan.hyperparams
+    assert hp["policy_kwargs"] == {"hidden_dim": 32} and hp["train_freq"] == (1, "step")
+    assert (hp["batch_size"], hp["learning_starts"]) == (8, 10)
+    assert (plan.eval_freq, plan.eval_episodes, plan.n_timesteps) == (5000, 10, -1)
+    assert plan.tensorboard_root == Path("logs", "tensorboard")
+    # a config's policy_kwargs string is evaluated once, as rl-zoo3 would
+    config = tmp_path / "c.yml"
+    config.write_text(
+        'default:\n  n_timesteps: 5000\n  policy_kwargs: "dict(hidden_dim=32, features_dim=2 * 8)"\n'
+    )
+    plan = options.prepare(options.parse(["--env", "pixel-reach", "-conf", str(config)]))
+    assert plan.hyperparams["policy_kwargs"] == {"hidden_dim": 32, "features_dim": 16}
+
+
+def test_types_come_from_the_constructor_annotations():
+    hints = validation._annotations(TD3ALIX)
+    assert hints["batch_size"] is int and hints["lix_in_target"] is bool
+    assert validation.describe(hints["train_freq"]) == "an int or a tuple (int, str)"
+    assert "tau" not in validation._annotations(ALGORITHMS["der"])
+    assert validation.matches(True, int) is False and validation.matches(3, float) is True
+
+
+@pytest.mark.parametrize("env_id", [*FIXTURE_TASKS, "atari100k-pong"])
+def test_action_space_family_is_known_without_building(env_id, built):
+    family = action_space_type(env_id)
+    assert built == []
+    env = gym.make(env_id)
+    assert type(env.action_space) is family
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "algo,env,fast_render", [("td3_alix", "dmc-cheetah-run", True), ("dqn_alix", "atari100k-pong", False)]
+)
+def test_demo_passes_fast_render_only_to_dmc(algo, env, fast_render, built):
+    plan = options.prepare(options.parse(["--algo", algo, "--env", env, "--demo"]))
+    assert ("fast_render" in plan.hyperparams.get("env_kwargs", {})) is fast_render
+    assert (plan.hyperparams["n_timesteps"], plan.eval_freq, plan.eval_episodes) == (2000, 1000, 2)
+    assert built == []
+    if not fast_render:  # the Atari env takes the demo's env kwargs
+        gym.make(env, **plan.hyperparams.get("env_kwargs", {})).close()
+
+
+def test_help_offers_only_our_algorithms(capsys):
+    with pytest.raises(SystemExit) as stop:
+        train_cli.main(["--help"])
+    assert stop.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"one of {', '.join(ALGORITHMS)}" in text
+    for other in ("ppo", "a2c", "sac", "qrdqn"):
+        assert other not in text
+    for flag in ("--demo", "--no-progress", "--checkpoint-freq N", "--keep-checkpoints K", "--resume PATH"):
+        assert flag in text
+    assert "(default 100000; 0: none)" in text and "(default 2)" in text
