@@ -106,7 +106,7 @@ def test_unknown_id_lists_close_matches():
     assert "dmc-cheetah-runn" in str(excinfo.value)
     with pytest.raises(ValueError, match="dmc-finger-turn-easy"):
         make_env("dmc-finger-turn_easy")
-    with pytest.raises(ValueError, match="DMC ids look like"):
+    with pytest.raises(ValueError, match="DMC ids look like.*Atari 100k ids like .atari100k-pong."):
         make_env("no-such-thing-at-all-xyz")
 
 

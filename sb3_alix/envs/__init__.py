@@ -1,10 +1,15 @@
-"""Pixel environments for A-LIX: DeepMind Control tasks and cheap numpy fixtures.
+"""Pixel environments for A-LIX: DeepMind Control tasks, Atari 100k games and cheap numpy fixtures.
 
-Importing this package registers the gymnasium ids (cheaply: dm_control is imported by ``gym.make``):
+Importing this package registers the gymnasium ids (cheaply: dm_control and ale-py are imported by
+``gym.make``):
 
 * ``dmc-<domain>-<task>`` for every task of ``dm_control.suite.ALL_TASKS`` (underscores become
   hyphens: ``dmc-cheetah-run``, ``dmc-finger-turn-easy``, ``dmc-ball-in-cup-catch``,
   ``dmc-humanoid-CMU-run``) plus ``dmc-reach-duplo``; see :class:`sb3_alix.envs.dmc.DMCPixelEnv`.
+  The paper's task groups: :data:`PAPER_MEDIUM_TASKS`, :data:`PAPER_HARD_TASKS` and (not in the paper)
+  :data:`EASY_TASKS`.
+* ``atari100k-<game>`` for the 26 games of the Atari 100k benchmark (:data:`ATARI100K_TASKS`); see
+  :func:`sb3_alix.envs.atari.make_atari100k`.
 * ``pixel-reach`` and ``pixel-reach-discrete``; see :class:`sb3_alix.envs.fixtures.PixelReachEnv`.
 
 Common observation rule: a channel-first ``uint8`` stack of the last ``frame_stack`` frames, newest
@@ -21,6 +26,7 @@ import gymnasium as gym
 
 from sb3_alix.envs.fixtures import PixelReachEnv
 from sb3_alix.envs.registration import (
+    ATARI100K_TASKS,
     DMC_SUITE_TASKS,
     DMC_TASKS,
     EASY_TASKS,
@@ -42,6 +48,7 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env:
 
 
 __all__ = [
+    "ATARI100K_TASKS",
     "DMC_SUITE_TASKS",
     "DMC_TASKS",
     "EASY_TASKS",

@@ -191,8 +191,8 @@ def check_env_id(env_id: str) -> str:
     hint = (
         f"closest valid ids: {', '.join(matches)}"
         if matches
-        else "DMC ids look like 'dmc-cheetah-run' (see sb3_alix.envs.DMC_TASKS), fixtures are "
-        f"{', '.join(FIXTURE_TASKS)}"
+        else "DMC ids look like 'dmc-cheetah-run' (see sb3_alix.envs.DMC_TASKS), Atari 100k ids like "
+        f"'atari100k-pong' (sb3_alix.envs.ATARI100K_TASKS), fixtures are {', '.join(FIXTURE_TASKS)}"
     )
     raise ValueError(f"unknown environment id {env_id!r}; {hint}")
 
