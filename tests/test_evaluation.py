@@ -163,6 +163,8 @@ def test_report_paper_checkpoints_and_bad_envs(tmp_path: Path) -> None:
                  "--out", str(tmp_path / "r"), "--reps", "50"]).read_text()  # fmt: skip
     assert "### Medium tasks, 1.5M frames" in text and "| dmc-cheetah-run | 9 ± 8 | 507 ± 114 |" in text
     assert "3M-frame checkpoint" in text.split("## Missing / partial runs")[1]
+    # the paper's Wilcoxon p-value beside ours at its own stage (stage 2 has no complete run here)
+    assert "(its 15 tasks x 5 seeds, paired by seed) at this stage: p = 0.0057." in text
     with pytest.raises(ValueError, match="Pong"):
         main(
             [
@@ -271,18 +273,13 @@ def test_report_over_atari_runs(tmp_path: Path) -> None:
     assert "Wilcoxon signed-rank test of A-LIX vs DrQ-v2" not in text
 
 
-def test_report_easy_task_checkpoints_and_paper_wilcoxon(tmp_path: Path) -> None:
+def test_report_easy_task_checkpoints(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
-    for algo in ("x", "y"):
-        for env, steps in (("dmc-walker-walk", 500_000), ("dmc-cheetah-run", 1_500_000)):
-            _write_run(
-                logs / algo / f"{env}_1", np.array([0, steps // 2, steps]), 500.0, np.random.default_rng(2)
-            )
-    text = main(["--log-folder", str(logs), "--algos", "x", "y", "--envs", "dmc-walker-walk",
+    _write_run(
+        logs / "x" / "dmc-walker-walk_1", np.array([0, 250_000, 500_000]), 500.0, np.random.default_rng(2)
+    )
+    text = main(["--log-folder", str(logs), "--algos", "x", "--envs", "dmc-walker-walk",
                  "--out", str(tmp_path / "r"), "--reps", "20"]).read_text()  # fmt: skip
-    assert "### Easy tasks, 500k frames" in text and "### Easy tasks, 1M frames" in text
+    assert "### Easy tasks, 500k frames" in text and "### Easy tasks, 1M frames" in text  # DrQ-v2's 1M
     assert "None: every run reaches every checkpoint." in text
     assert "The paper's Wilcoxon" not in text  # the easy tasks are not the paper's
-    text = main(["--log-folder", str(logs), "--algos", "x", "y", "--envs", "dmc-cheetah-run",
-                 "--out", str(tmp_path / "r"), "--reps", "20"]).read_text()  # fmt: skip
-    assert "at this stage: p = 0.0057." in text and "at this stage: p = 0.0053." in text

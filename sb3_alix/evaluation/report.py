@@ -281,21 +281,23 @@ class Report:
 
     def our_cells(
         self, env: str, checkpoint: int, scale=None, digits: int = 0
-    ) -> tuple[list[str], dict[str, float | None]]:
-        """Our algorithms' cells (mean ± std over runs, † when runs are missing) and their means.
+    ) -> tuple[list[str], dict[str, float | None], dict[str, bool]]:
+        """Our algorithms' cells (mean ± std over runs, † when runs are missing), their means (``None``:
+        no value) and whether runs are missing, per algorithm.
 
         ``scale``: a map applied to each run's value first (Atari: to human-normalised scores).
         """
-        cells, means = [], {}
+        cells, means, partial = [], {}, {}
         for algo in self.algos:
             vals = list(self.values(algo, env, checkpoint).values())
             if scale is not None:
                 vals = [float(scale(v)) for v in vals]
             means[algo] = float(np.mean(vals)) if vals else None
             n_runs = len(self.runs[(algo, env)])
+            partial[algo] = len(vals) < n_runs
             cell = f"{np.mean(vals):.{digits}f} ± {np.std(vals):.{digits}f}" if vals else "missing"
-            cells.append(cell + (f" ({len(vals)}/{n_runs} runs) †" if len(vals) < n_runs else ""))
-        return cells, means
+            cells.append(cell + (f" ({len(vals)}/{n_runs} runs) †" if partial[algo] else ""))
+        return cells, means, partial
 
     def atari_tables(self, envs: list[str], checkpoint_index: int) -> list[str]:
         """Two markdown tables: raw scores beside the paper's Random, Human, DER and A-LIX columns, then
@@ -313,7 +315,7 @@ class Report:
         for env, game in zip(envs, games, strict=True):
             checkpoint = self.checkpoints[env][checkpoint_index]
             paper = [PAPER_ATARI_SCORES[r][game] for r in refs]
-            raw, _ = self.our_cells(env, checkpoint, digits=1)
+            raw, _, _ = self.our_cells(env, checkpoint, digits=1)
             scores.append(
                 f"| {env} | "
                 + " | ".join(f"{v:g}" for v in (*RANDOM_HUMAN_SCORES[game], *paper))
@@ -321,19 +323,17 @@ class Report:
                 + " | ".join(raw)
                 + " |"
             )
-            normalised, means = self.our_cells(
+            normalised, means, missing = self.our_cells(
                 env, checkpoint, lambda v, e=env: score_ranges.normalise(e, v), digits=3
             )
             for algo in self.algos:
                 our_hns[algo].append(means[algo])
-                partial[algo] |= len(self.values(algo, env, checkpoint)) < len(self.runs[(algo, env)])
+                partial[algo] |= missing[algo]
             paper_hns = [f"{float(score_ranges.normalise(env, v)):.3f}" for v in paper]
             hns.append(f"| {env} | " + " | ".join(paper_hns + normalised) + " |")
-        for row, stat in (("Mean", np.mean), ("Median", np.median)):
-            paper = [
-                hns_mean_median({g: PAPER_ATARI_SCORES[r][g] for g in games})[row == "Median"] for r in refs
-            ]
-            cells = [f"{v:.3f}" for v in paper]
+        paper_stats = [hns_mean_median({g: PAPER_ATARI_SCORES[r][g] for g in games}) for r in refs]
+        for i, (row, stat) in enumerate((("Mean", np.mean), ("Median", np.median))):
+            cells = [f"{mean_median[i]:.3f}" for mean_median in paper_stats]
             for algo in self.algos:
                 values = our_hns[algo]
                 cells.append("n/a" if any(v is None for v in values) else f"{stat(values):.3f}")
@@ -367,11 +367,11 @@ class Report:
                     entry = PAPER_DMC_RESULTS[ref].get(env, {}).get(ckpts[env])
                 ref_means[ref].append(None if entry is None else entry[0])
                 cells.append("—" if entry is None else f"{entry[0]:.0f} ± {entry[1]:.0f}")
-            ours, means = self.our_cells(env, ckpts[env])
+            ours, means, missing = self.our_cells(env, ckpts[env])
             cells += ours
             for algo in self.algos:
                 our_means[algo].append(means[algo])
-                partial[algo] |= len(self.values(algo, env, ckpts[env])) < len(self.runs[(algo, env)])
+                partial[algo] |= missing[algo]
             lines.append(f"| {env} | " + " | ".join(cells) + " |")
         averages = [
             "n/a" if any(m is None for m in means) else f"{np.mean(means):.2f}"
