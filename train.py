@@ -119,7 +119,7 @@ def _stopped(stop: TrainingInterrupted) -> str:
     if stop.checkpoint is not None:
         run = layout.run_folder_of(stop.checkpoint)
         return (
-            f"train.py: {stop}: checkpoint {stop.checkpoint}; the final model was not written.\n"
+            f"train.py: {stop}: checkpoint {stop.checkpoint.resolve()}; the final model was not written.\n"
             f"Continue with: python train.py --resume {run}"
         )
     return f"train.py: {stop}, without a checkpoint at the interrupt (a second signal, or before training)"
