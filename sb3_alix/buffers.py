@@ -30,7 +30,11 @@ N-step targets follow SB3's ``NStepReplayBuffer``: the window of slot ``i`` cove
 ``m = min(n, steps to the episode's end (inclusive), steps to the newest slot (inclusive))`` transitions;
 ``rewards = sum_{t<m} gamma^t r_{i+t}``, ``next_observations`` is the ``next_obs`` of the window's last
 slot, ``dones`` is 1 only if that slot terminated (a time-limit truncation or the newest slot of an
-unfinished episode bootstraps), and ``discounts = gamma^m``.
+unfinished episode bootstraps), and ``discounts = gamma^m``. With ``tail_windows=False`` only windows of
+``m = n`` transitions of one episode are sampled (the released A-LIX code's and DrQ-v2's choice): the
+last ``n - 1`` transitions of each episode, and the newest ``n - 1`` of the episode being written, are
+never the start of a window (each still enters the windows of earlier transitions). Episodes shorter
+than ``n`` then give no samples.
 
 ``add`` verifies the stacking convention (``next_obs`` is ``obs`` shifted by one frame, a new episode's
 ``obs`` is its reset frame repeated) and raises ``ValueError`` otherwise, e.g. for SB3's zero-padding
@@ -69,6 +73,9 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
     :param frame_stack: number ``k`` of stacked frames per observation
     :param min_episode_length: sizes the ring of episode-start frames to ``ceil(B / min_episode_length)``
         per env, an overhead of ``1 / min_episode_length`` frames per transition
+    :param tail_windows: whether an n-step window may start in an episode's last ``n - 1`` transitions,
+        with a shorter return bootstrapped from the episode's final observation (``True``, SB3's
+        ``NStepReplayBuffer``), or only where ``n`` transitions of the episode follow (``False``)
     """
 
     def __init__(
@@ -84,6 +91,7 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         gamma: float = 0.99,
         frame_stack: int = 3,
         min_episode_length: int = 25,
+        tail_windows: bool = True,
     ):
         if not (
             isinstance(observation_space, spaces.Box)
@@ -111,6 +119,8 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
             raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
         if not (isinstance(min_episode_length, int) and min_episode_length >= 1):
             raise ValueError(f"min_episode_length must be a positive int, got {min_episode_length!r}")
+        if not isinstance(tail_windows, bool):
+            raise ValueError(f"tail_windows must be True or False, got {tail_windows!r}")
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
         self.buffer_size = max(buffer_size // n_envs, 1)
         if self.buffer_size <= frame_stack:
@@ -124,6 +134,7 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         self.gamma = gamma
         self.frame_stack = frame_stack
         self.min_episode_length = min_episode_length
+        self.tail_windows = tail_windows
         channels, height, width = self.obs_shape
         self.frame_shape = (channels // frame_stack, height, width)
         self.n_start_frames = math.ceil(self.buffer_size / min_episode_length)
@@ -254,7 +265,8 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
             self.pos = 0
 
     def sampleable(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
-        """Boolean mask: whether each ``(slot, env)`` holds a stored transition whose frames are all intact."""
+        """Boolean mask: whether each ``(slot, env)`` holds a stored transition whose frames are all intact
+        (and, with ``tail_windows=False``, which starts a window of ``n`` transitions of its episode)."""
         batch_inds = np.asarray(batch_inds)
         env_indices = np.asarray(env_indices)
         age = (batch_inds - (self.pos if self.full else 0)) % self.buffer_size
@@ -264,7 +276,15 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
             <= self.n_start_frames
         )
         k = self.frame_stack
-        return (age < self.size()) & (age >= np.minimum(steps, k)) & ((steps >= k) | start_kept)
+        valid = (age < self.size()) & (age >= np.minimum(steps, k)) & ((steps >= k) | start_kept)
+        if self.tail_windows or self.n_steps == 1:
+            return valid
+        # n - 1 stored transitions follow the slot, and its episode does not end before the last of them
+        following = (self.pos - 1 - batch_inds) % self.buffer_size
+        window = (batch_inds[..., None] + np.arange(self.n_steps - 1)) % self.buffer_size
+        envs = env_indices[..., None]
+        ends = (self.dones[window, envs] | self.timeouts[window, envs]).any(axis=-1)
+        return valid & (following >= self.n_steps - 1) & ~ends
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """Sample ``batch_size`` transitions uniformly among the sampleable ones (numpy's global RNG,

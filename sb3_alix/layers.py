@@ -344,13 +344,35 @@ def _neighbour_differences(grad_map: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     return th.stack(neighbours), grad_map
 
 
+_MEAN_CHUNK_ELEMENTS = 2**20
+
+
+def _batch_mean_float64(grad: th.Tensor) -> th.Tensor:
+    """``grad.double().mean(0)`` without a float64 copy of the whole map (on a CPU that copy costs
+    more than the rest of ND): the batch is summed in float64 a chunk of about
+    :data:`_MEAN_CHUNK_ELEMENTS` elements at a time. A float64 sum of float32 values is exact in any
+    order unless their magnitudes span more than ~2^20, so the chunking practically never changes a
+    bit; a float32 mean would (the ``"paper"`` form divides by small centres), and would overflow
+    for entries above ``3e38 / B``.
+    """
+    batch = grad.shape[0]
+    per_chunk = max(1, _MEAN_CHUNK_ELEMENTS // max(1, grad[0].numel()))
+    total = None
+    for chunk in grad.split(per_chunk):
+        part = chunk.sum(0, dtype=th.float64)
+        total = part if total is None else total.add_(part)
+    return total / batch
+
+
 def nd_score(
     grad: th.Tensor, form: str = "released", eps: float = 1e-20, batch_mean: bool = True
 ) -> th.Tensor:
     """Normalised discontinuity (ND) of a gradient (or feature) map ``(B, C, H, W)``.
 
-    Both forms first average over the batch (``batch_mean``, as the released code does) and use
-    the 8 neighbours of each position with replicate borders:
+    Both forms first average over the batch (``batch_mean``, as the released code does) with
+    float64 accumulation, and then work in float64 on the small mean map, so that the squares of
+    huge gradients cannot overflow; they use the 8 neighbours of each position with replicate
+    borders:
     ``noise = mean_n (g_n - g)^2`` (the paper's ``D``, eq. in section 3.3).
 
     * ``"released"`` -- the dual update's score: ``mean log(1 + noise / (mean_n g_n^2 + eps))``,
@@ -358,13 +380,11 @@ def nd_score(
       over positions; this is what the A-LIX code measures, target 0.535 / 0.635 / 0.75.
     * ``"paper"`` -- the analysis metric of section 3.3: ``mean noise / (g^2 + eps)``.
 
-    :return: a scalar tensor, finite for all-zero input.
+    :return: a float32 scalar tensor, finite for all-zero input and every finite gradient.
     """
     if grad.dim() != 4:
         raise ValueError(f"nd_score expects a (B, C, H, W) map, got shape {tuple(grad.shape)}")
-    # float64: squares of large float32 gradients (> ~1e19) would overflow to inf / inf = nan
-    grad = grad.detach().double()
-    g = grad.mean(0) if batch_mean else grad
+    g = _batch_mean_float64(grad.detach()) if batch_mean else grad.detach().double()
     neighbours, centre = _neighbour_differences(g)
     noise = (neighbours - centre).pow(2).mean(0)
     if form == "released":
@@ -501,12 +521,21 @@ class NDProbe(nn.Module):
 
     Active in training mode only, and only when gradients flow (never on ``no_grad`` paths). The
     measured values accumulate until :meth:`pop_mean_nd` reads them (for logging).
+
+    :param shift: the ``S`` to step after each measurement (``None``: ND is only logged).
+    :param log_every: without a ``shift``, measure ND on every ``log_every``-th backward pass only
+        (those whose index in :attr:`backward_passes` is a multiple of it; 1: all). With a ``shift``
+        every pass is measured, since every pass steps ``S``.
     """
 
-    def __init__(self, shift: AdaptiveShift | None = None) -> None:
+    def __init__(self, shift: AdaptiveShift | None = None, log_every: int = 1) -> None:
         super().__init__()
+        if not (isinstance(log_every, int) and log_every >= 1):
+            raise ValueError(f"log_every must be a positive int, got {log_every!r}")
         # not a submodule: the owner of ``shift`` registers it once (see ALIX)
         object.__setattr__(self, "shift", shift)
+        self.log_every = log_every
+        self.backward_passes = 0
         self.last_nd: th.Tensor | None = None
         self._nd_sum: th.Tensor | None = None
         self._nd_count = 0
@@ -517,6 +546,10 @@ class NDProbe(nn.Module):
         return z
 
     def observe(self, grad: th.Tensor) -> None:
+        measure = self.shift is not None or self.backward_passes % self.log_every == 0
+        self.backward_passes += 1
+        if not measure:
+            return
         nd = nd_score(grad)
         self.last_nd = nd
         self._nd_sum = nd if self._nd_sum is None else self._nd_sum + nd

@@ -1,9 +1,16 @@
 """The DrQ-v2 actor-critic (Yarats et al. 2021) around one shared ``ALIXCnn`` encoder.
 
-Layout (ALGORITHM.md section 5): ONE conv encoder trained by the critic loss only; actor and
+Layout (paper section 5.1, as DrQ-v2): ONE conv encoder trained by the critic loss only; actor and
 critic each have their own ``Linear -> LayerNorm -> Tanh`` trunk; the actor reads detached
 features; twin Q heads 1024-1024; the critic target is an EMA copy of the critic's trunk and heads
 (no target encoder: the TD target encodes ``next_obs`` with the online encoder under ``no_grad``).
+
+The twin Q heads come in two layouts with the same maths: ``"ensemble"`` evaluates both heads as
+one batched matmul per layer (:class:`EnsembleLinear`, the released A-LIX code's ``DenseParallel``)
+and ``"separate"`` as two ``nn.Linear`` stacks (DrQ-v2's). Every weight is orthogonal with zero bias;
+the Q-head layers' gain is ``q_head_init``: ``"relu"`` (``calculate_gain("relu") = sqrt(2)`` on
+every Q-head layer, the output layer included: the released code) or ``"linear"`` (gain 1:
+DrQ-v2's ``weight_init``). Actor and trunks have gain 1, the convs ``sqrt(2)``.
 """
 
 from __future__ import annotations
@@ -16,7 +23,26 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_alix.extractors import ALIXCnn, orthogonal_init
+from sb3_alix.extractors import DEFAULT_PRESET, ALIXCnn, orthogonal_init
+
+Q_HEAD_GAINS = {"relu": nn.init.calculate_gain("relu"), "linear": 1.0}
+Q_HEAD_LAYOUTS = ("ensemble", "separate")
+
+#: The agent choices each A-LIX preset implies unless given: ``released`` is the authors' code (its
+#: critic and its replay, which starts an n-step window only where ``n`` steps of the episode
+#: follow); the other presets keep this package's earlier choices, so their seeded runs are unchanged.
+PRESET_CHOICES: dict[str, dict[str, Any]] = {
+    "released": dict(q_heads="ensemble", q_head_init="relu", tail_windows=False),
+}
+EARLIER_CHOICES: dict[str, Any] = dict(q_heads="separate", q_head_init="linear", tail_windows=True)
+
+
+def preset_choices(encoder_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``q_heads``, ``q_head_init`` and ``tail_windows`` implied by the A-LIX preset that an
+    ``ALIXCnn`` built from ``encoder_kwargs`` uses (its ``preset``, else the default of its ``arch``).
+    """
+    preset = encoder_kwargs.get("preset") or DEFAULT_PRESET[encoder_kwargs.get("arch", "drqv2")]
+    return dict(PRESET_CHOICES.get(preset, EARLIER_CHOICES))
 
 
 def trunk(in_dim: int, features_dim: int) -> nn.Sequential:
@@ -33,6 +59,37 @@ def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
     )
 
 
+class EnsembleLinear(nn.Module):
+    """``members`` Linear layers as one batched matmul: ``(m, B, in) -> baddbmm(b, x, W)``.
+
+    ``weight`` is ``(m, in, out)`` and ``bias`` ``(m, 1, out)`` (the released code's layout). Both
+    start at zero (no random draws): :meth:`DrQCritic.init_weights` initialises them.
+    """
+
+    def __init__(self, in_features: int, out_features: int, members: int) -> None:
+        super().__init__()
+        self.in_features, self.out_features, self.members = in_features, out_features, members
+        self.weight = nn.Parameter(th.zeros(members, in_features, out_features))
+        self.bias = nn.Parameter(th.zeros(members, 1, out_features))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return th.baddbmm(self.bias, x, self.weight)
+
+    def extra_repr(self) -> str:
+        return f"in_features={self.in_features}, out_features={self.out_features}, members={self.members}"
+
+
+def ensemble_mlp(in_dim: int, hidden_dim: int, out_dim: int, members: int) -> nn.Sequential:
+    """:func:`mlp` of ``members`` independent heads evaluated together (:class:`EnsembleLinear`)."""
+    return nn.Sequential(
+        EnsembleLinear(in_dim, hidden_dim, members),
+        nn.ReLU(),
+        EnsembleLinear(hidden_dim, hidden_dim, members),
+        nn.ReLU(),
+        EnsembleLinear(hidden_dim, out_dim, members),
+    )
+
+
 class DrQActor(nn.Module):
     """Deterministic tanh mean; exploration noise (a scheduled std) is added by the caller."""
 
@@ -46,17 +103,74 @@ class DrQActor(nn.Module):
 
 
 class DrQCritic(nn.Module):
-    """Twin Q heads on ``[trunk(features), action]``."""
+    """Twin Q heads on ``[trunk(features), action]``; ``forward`` returns ``(q1, q2)``, each ``(B, 1)``.
 
-    def __init__(self, repr_dim: int, action_dim: int, features_dim: int, hidden_dim: int) -> None:
+    :param q_heads: ``"separate"`` (attributes ``q1``, ``q2``: two ``nn.Linear`` stacks) or
+        ``"ensemble"`` (attribute ``qs``: both heads in one :func:`ensemble_mlp`).
+    """
+
+    def __init__(
+        self, repr_dim: int, action_dim: int, features_dim: int, hidden_dim: int, q_heads: str = "separate"
+    ) -> None:
         super().__init__()
+        if q_heads not in Q_HEAD_LAYOUTS:
+            raise ValueError(f"q_heads must be one of {Q_HEAD_LAYOUTS}, got {q_heads!r}")
+        self.q_heads = q_heads
         self.trunk = trunk(repr_dim, features_dim)
-        self.q1 = mlp(features_dim + action_dim, hidden_dim, 1)
-        self.q2 = mlp(features_dim + action_dim, hidden_dim, 1)
+        if q_heads == "ensemble":
+            self.qs = ensemble_mlp(features_dim + action_dim, hidden_dim, 1, members=2)
+        else:
+            self.q1 = mlp(features_dim + action_dim, hidden_dim, 1)
+            self.q2 = mlp(features_dim + action_dim, hidden_dim, 1)
 
     def forward(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         h = th.cat([self.trunk(features), actions], dim=1)
-        return self.q1(h), self.q2(h)
+        if self.q_heads == "separate":
+            return self.q1(h), self.q2(h)
+        qs = self.qs(h.expand(2, *h.shape))
+        return qs[0], qs[1]
+
+    def head_layers(self) -> list[nn.Linear | EnsembleLinear]:
+        """The Q heads' weight layers (first head first for ``"separate"``)."""
+        heads = [self.qs] if self.q_heads == "ensemble" else [self.q1, self.q2]
+        return [m for head in heads for m in head if isinstance(m, nn.Linear | EnsembleLinear)]
+
+    @th.no_grad()
+    def init_weights(self, q_head_gain: float) -> None:
+        """Orthogonal weights (the trunk's gain 1, the Q heads' ``q_head_gain``; each ensemble member
+        on its own), zero biases; layer by layer in module order (for gain 1 and separate heads the
+        same draws as ``self.apply(orthogonal_init)``)."""
+        orthogonal_init(self.trunk[0])
+        for layer in self.head_layers():
+            for weight in layer.weight if isinstance(layer, EnsembleLinear) else [layer.weight]:
+                nn.init.orthogonal_(weight, q_head_gain)
+            nn.init.zeros_(layer.bias)
+
+
+def build_actor_critic(
+    repr_dim: int,
+    action_dim: int,
+    features_dim: int,
+    hidden_dim: int,
+    q_heads: str = "separate",
+    q_head_init: str = "linear",
+) -> tuple[DrQActor, DrQCritic, DrQCritic]:
+    """DrQ-v2's actor, critic and critic target (a frozen copy of the critic), initialised: actor
+    and trunks orthogonal with gain 1, the Q heads with the gain of ``q_head_init`` (see the module
+    docstring), zero biases. Take ``q_heads`` / ``q_head_init`` from :func:`preset_choices` to
+    follow an A-LIX preset.
+    """
+    if q_head_init not in Q_HEAD_GAINS:
+        raise ValueError(f"q_head_init must be one of {sorted(Q_HEAD_GAINS)}, got {q_head_init!r}")
+    actor = DrQActor(repr_dim, action_dim, features_dim, hidden_dim)
+    critic = DrQCritic(repr_dim, action_dim, features_dim, hidden_dim, q_heads)
+    critic_target = DrQCritic(repr_dim, action_dim, features_dim, hidden_dim, q_heads)
+    actor.apply(orthogonal_init)
+    critic.init_weights(Q_HEAD_GAINS[q_head_init])
+    critic_target.load_state_dict(critic.state_dict())
+    critic_target.requires_grad_(False)
+    critic_target.eval()
+    return actor, critic, critic_target
 
 
 def clipped_noisy_action(mean: th.Tensor, std: float, clip: float | None) -> th.Tensor:
@@ -78,6 +192,11 @@ class TD3ALIXPolicy(BasePolicy):
     :param hidden_dim: width of the actor and Q MLPs (1024).
     :param encoder_kwargs: passed to :class:`~sb3_alix.extractors.ALIXCnn` (``regularizer``,
         ``preset``, ``per_sample``, ``alix_layers``, ``alix_kwargs``, ...).
+    :param q_heads: ``"ensemble"`` (both Q heads as one batched layer per depth, the released code's)
+        or ``"separate"`` (two ``nn.Linear`` stacks); default: the preset's (:data:`PRESET_CHOICES`:
+        ``"ensemble"`` for ``released``, ``"separate"`` otherwise).
+    :param q_head_init: gain of the Q heads' orthogonal init, ``"relu"`` (sqrt 2, the released code)
+        or ``"linear"`` (1, DrQ-v2's original); default: the preset's (``"relu"`` for ``released``).
     """
 
     actor: DrQActor
@@ -95,7 +214,17 @@ class TD3ALIXPolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        q_heads: str | None = None,
+        q_head_init: str | None = None,
     ) -> None:
+        if q_heads is not None and q_heads not in Q_HEAD_LAYOUTS:
+            raise ValueError(
+                f"q_heads must be one of {Q_HEAD_LAYOUTS} (or None: the preset's), got {q_heads!r}"
+            )
+        if q_head_init is not None and q_head_init not in Q_HEAD_GAINS:
+            raise ValueError(
+                f"q_head_init must be one of {sorted(Q_HEAD_GAINS)} (or None: the preset's), got {q_head_init!r}"
+            )
         encoder_kwargs = dict(encoder_kwargs or {})
         if "projection" in encoder_kwargs or "features_dim" in encoder_kwargs:
             raise ValueError(
@@ -112,20 +241,18 @@ class TD3ALIXPolicy(BasePolicy):
             squash_output=True,
         )
         self.features_dim, self.hidden_dim, self.encoder_kwargs = features_dim, hidden_dim, encoder_kwargs
+        choices = preset_choices(encoder_kwargs)
+        self.q_heads: str = q_heads or choices["q_heads"]
+        self.q_head_init: str = q_head_init or choices["q_head_init"]
         self.exploration_std = 1.0
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
         self.encoder: ALIXCnn = self.make_features_extractor()
         repr_dim, action_dim = self.encoder.features_dim, int(self.action_space.shape[0])
-        self.actor = DrQActor(repr_dim, action_dim, self.features_dim, self.hidden_dim)
-        self.critic = DrQCritic(repr_dim, action_dim, self.features_dim, self.hidden_dim)
-        self.critic_target = DrQCritic(repr_dim, action_dim, self.features_dim, self.hidden_dim)
-        self.actor.apply(orthogonal_init)
-        self.critic.apply(orthogonal_init)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.requires_grad_(False)
-        self.critic_target.eval()
+        self.actor, self.critic, self.critic_target = build_actor_critic(
+            repr_dim, action_dim, self.features_dim, self.hidden_dim, self.q_heads, self.q_head_init
+        )
         lr = lr_schedule(1)
         # S and its Adam state are buffers of the encoder: no network optimizer ever sees them
         self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)
@@ -160,6 +287,8 @@ class TD3ALIXPolicy(BasePolicy):
             normalize_images=self.normalize_images,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
+            q_heads=self.q_heads,
+            q_head_init=self.q_head_init,
         )
         return data
 

@@ -25,6 +25,12 @@ GOLDEN = Path(__file__).with_name("golden.json")
 TD3_SMALL = dict(buffer_size=2000, learning_starts=64, batch_size=16, policy_kwargs=dict(hidden_dim=64))
 DQN_SMALL = dict(buffer_size=2000, learning_starts=64, batch_size=16, policy_kwargs=dict(hidden_dim=32))
 STEPS = 200
+# The recorded defaults of TD3ALIX where the `released` preset's defaults changed on purpose since:
+# two separate Q-head stacks with DrQ-v2's gain-1 init, n-step windows also in an episode's tail
+TD3_RECORDED_DEFAULTS = dict(
+    policy_kwargs=dict(hidden_dim=64, q_heads="separate", q_head_init="linear"),
+    replay_buffer_kwargs=dict(tail_windows=True),
+)
 
 
 def tensor_digest(t: th.Tensor) -> str:
@@ -54,14 +60,14 @@ def dqn_case(algo: str, **kwargs):
 
 
 CASES = {
-    "td3_alix": lambda: td3_case("td3_alix"),
+    "td3_alix": lambda: td3_case("td3_alix", **TD3_RECORDED_DEFAULTS),
     "td3_alix_paper": lambda: td3_case(
         "td3_alix", policy_kwargs=dict(hidden_dim=64, encoder_kwargs=dict(preset="paper"))
     ),
-    "td3_lix": lambda: td3_case("td3_lix"),
-    "drqv2": lambda: td3_case("drqv2"),
-    "drqv2_adaptive": lambda: td3_case("drqv2_adaptive"),
-    "td3_noaug": lambda: td3_case("td3_noaug"),
+    "td3_lix": lambda: td3_case("td3_lix", **TD3_RECORDED_DEFAULTS),
+    "drqv2": lambda: td3_case("drqv2", **TD3_RECORDED_DEFAULTS),
+    "drqv2_adaptive": lambda: td3_case("drqv2_adaptive", **TD3_RECORDED_DEFAULTS),
+    "td3_noaug": lambda: td3_case("td3_noaug", **TD3_RECORDED_DEFAULTS),
     "dqn_alix": lambda: dqn_case("dqn_alix"),
     "dqn_alix_no_per": lambda: dqn_case("dqn_alix", prioritized_replay=False, distributional=False, noisy=False),
     "der": lambda: dqn_case("der"),
@@ -83,7 +89,7 @@ def diagnostics_case() -> dict:
     from sb3_alix.callbacks import ALIXDiagnosticsCallback
 
     th.manual_seed(0)
-    model = td3_case("td3_alix")
+    model = td3_case("td3_alix", **TD3_RECORDED_DEFAULTS)
     callback = ALIXDiagnosticsCallback(freq=40, batch_size=16, jacobian_batch_size=8)
     values: list[dict] = []
     original = callback.measure
