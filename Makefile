@@ -18,7 +18,7 @@ $(STAMP): setup.cfg pyproject.toml
 setup: $(STAMP)
 
 train: $(STAMP)
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) train.py --algo td3_alix --env dmc-cheetah-run --demo
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) train.py --algo td3_alix --env dmc-cheetah-run --demo --seed 0
 
 test: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q

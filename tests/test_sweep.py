@@ -214,3 +214,23 @@ def test_real_sweep_then_report_then_relaunch_skips_all(tmp_path: Path, capsys) 
     assert "nothing to run: all 4 runs finished earlier" in text
     marker = json.loads((out / "td3_noaug" / "pixel-reach" / "seed_1" / sweep.MARKER).read_text())
     assert marker["attempt"] == 1 and marker["train_args"] == TINY
+
+
+@pytest.mark.slow
+def test_docs_discrete_example_runs_as_written(tmp_path: Path, monkeypatch) -> None:
+    """docs/sweeps.md's dqn_alix / der example on pixel-reach-discrete: its train.py arguments pass the
+    sweep's checks and a run with them trains (budget cut from -n 5000 to 120 steps here)."""
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    docs = (Path(__file__).resolve().parent.parent / "docs" / "sweeps.md").read_text()
+    command = re.search(r"python -m sb3_alix\.sweep --algos dqn_alix der .*?\n(.*?)\n", docs).group(0)
+    train_args = command.replace("\\\n", " ").split(" -- ", 1)[1].split()
+    assert train_args[:2] == ["-n", "5000"] and "--env-kwargs" in train_args
+    sweep._validate(sweep._parse(["--algos", "dqn_alix", "der", "--envs", "pixel-reach-discrete", "--seeds", "0",
+                                  "--out", str(tmp_path), "--", *train_args])[0], train_args)  # fmt: skip
+    tiny = ["-n", "120", *train_args[2:]]
+    tiny.insert(tiny.index("batch_size:32") + 1, "learning_starts:60")
+    tiny[tiny.index("--eval-freq") + 1], tiny[tiny.index("--eval-episodes") + 1] = "60", "1"
+    attempt = sweep.run_attempt(
+        sweep.RunSpec("der", "pixel-reach-discrete", 0), tmp_path, tiny, sweep.TRAIN_SCRIPT, 1
+    )
+    assert attempt.error == "", attempt.stderr_tail
