@@ -206,6 +206,20 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
     assert (out / "curves.csv").read_text().count("\naugmented,0,evaluation,") == 3
     report_main([str(out / "results.json"), "--out", str(tmp_path / "redrawn")])  # from the saved curves
     assert (tmp_path / "redrawn" / "table.md").read_text() == table
+    # the callback's measurement and keys (docs/diagnostics.md), and files with the older key names
+    callback_keys = {
+        "nd_instant_released", "nd_instant_paper", "nd_accumulated_released", "nd_accumulated_paper",
+        "nd_features_released", "pearson_q_target", "pearson_q_mc", "td_loss_zero_reward",
+        "td_loss_nonzero_reward", "q_mean", "q_std", "jacobian_frobenius",
+    }  # fmt: skip
+    assert callback_keys <= set(last) and "td_error_zero_reward" not in last
+    old = (out / "results.json").read_text().replace('"td_loss_zero', '"td_error_zero')
+    (tmp_path / "old.json").write_text(old.replace('"td_loss_nonzero', '"td_error_nonzero'))
+    report_main([str(tmp_path / "old.json"), "--out", str(tmp_path / "from_old")])
+    assert (tmp_path / "from_old" / "table.md").read_text() == table
+    assert (tmp_path / "from_old" / "curves.csv").read_text() == (
+        tmp_path / "redrawn" / "curves.csv"
+    ).read_text()
 
 
 def test_seed_workers_give_the_sequential_results(tmp_path):

@@ -90,6 +90,29 @@ def test_non_finite_float_images_are_caught_where_they_enter(bad):
         encoder(observations)
 
 
+def test_pixels_are_scaled_in_one_place():
+    """uint8 pixels (as stored) and SB3's divided floats (what SB3 policies pass) reach the convs as
+    the same ``x / 255 - 0.5``, so both give the same feature maps bitwise."""
+    encoder = ALIXCnn(gym.spaces.Box(0, 255, (9, 24, 24), np.uint8)).eval()
+    pixels = th.randint(0, 256, (2, 9, 24, 24), dtype=th.uint8)
+    by_hand = th.as_tensor(pixels.numpy().astype(np.float32) / np.float32(255) - np.float32(0.5))
+    assert th.equal(encoder.preprocess(pixels), by_hand)
+    assert th.equal(encoder.preprocess(pixels.float() / 255.0), by_hand)
+    assert th.equal(encoder.feature_maps(pixels), encoder.convs(by_hand))
+    assert th.equal(encoder(pixels), encoder(pixels.float() / 255.0))
+
+
+def test_a_shared_s_is_the_same_module():
+    online = ALIXCnn(IMAGE)
+    copy = ALIXCnn(IMAGE, adaptive_shift=online.adaptive_shift)
+    assert copy.adaptive_shift is online.adaptive_shift
+    assert all(m.shift is online.adaptive_shift for m in copy.modules() if isinstance(m, ALIX))
+    with pytest.raises(ValueError, match="needs regularizer 'alix' or 'adaptive_shift'"):
+        ALIXCnn(IMAGE, regularizer="lix", adaptive_shift=online.adaptive_shift)
+    with pytest.raises(ValueError, match="adaptive_shift must be an AdaptiveShift"):
+        ALIXCnn(IMAGE, adaptive_shift=1.0)
+
+
 def test_bad_options_are_rejected():
     with pytest.raises(ValueError, match="valid"):
         ALIXCnn(IMAGE, regularizer="cutout")

@@ -1,9 +1,12 @@
 """The agents of the offline experiment (paper Table 2) and their SARSA / actor updates.
 
-Every agent is the DrQ-v2 layout of :mod:`sb3_alix.td3_alix.policies` (ALGORITHM.md section 5):
-an :class:`~sb3_alix.extractors.ALIXCnn` encoder trained by the critic loss only, twin Q heads on
-their own trunk, an EMA critic target (tau 0.01, no target encoder) and an actor on detached
-features. What differs is listed in :data:`AGENTS`.
+Every agent is the DrQ-v2 layout of :mod:`sb3_alix.td3_alix.policies` (the paper's offline
+experiments follow DrQ-v2, appendix B.1), built by the same
+:func:`~sb3_alix.td3_alix.policies.build_actor_critic`: an :class:`~sb3_alix.extractors.ALIXCnn`
+encoder trained by the critic loss only, twin Q heads on their own trunk, an EMA critic target
+(tau 0.01, no target encoder) and an actor on detached features. What differs is listed in
+:data:`AGENTS`. Each agent has TD3ALIX's critic interface (``q_values``, ``td_target``,
+``critic_loss``), through which :mod:`sb3_alix.analysis.measurements` measures it.
 
 Policy evaluation is SARSA (paper section 3.2): the target is
 ``R_n + gamma^m min(Q1', Q2')(s_{t+m}, a_{t+m})`` with the next action *from the data* (the random
@@ -18,14 +21,15 @@ from typing import NamedTuple
 
 import numpy as np
 import torch as th
-import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
+from sb3_alix.agent_setup import bootstrapped_target
 from sb3_alix.analysis.dataset import OfflineDataset, nstep_rewards, nstep_windows
-from sb3_alix.extractors import ALIXCnn, orthogonal_init
-from sb3_alix.td3_alix.policies import DrQActor, DrQCritic, clipped_noisy_action
+from sb3_alix.extractors import ALIXCnn
+from sb3_alix.td3_alix import TD3ALIX
+from sb3_alix.td3_alix.policies import build_actor_critic, clipped_noisy_action
 
 
 class PaperRow(NamedTuple):
@@ -81,12 +85,14 @@ AGENTS: dict[str, AgentSpec] = {
 
 
 class Batch(NamedTuple):
-    obs: th.Tensor  # uint8 pixels (B, 3k, H, W) or float states (B, d)
+    """A minibatch of n-step windows, with SB3's ``ReplayBufferSamples`` field names."""
+
+    observations: th.Tensor  # uint8 pixels (B, 3k, H, W) or float states (B, d)
     actions: th.Tensor
     rewards: th.Tensor  # (B, 1) n-step discounted sums
     discounts: th.Tensor  # (B, 1) gamma^m
     dones: th.Tensor  # (B, 1) 1 where the window ends in a termination
-    next_obs: th.Tensor  # the observation after the window
+    next_observations: th.Tensor  # the observation after the window
     next_actions: th.Tensor  # the data's action there (SARSA)
 
 
@@ -133,12 +139,12 @@ class AgentData:
         idx = th.as_tensor(idx, dtype=th.long, device=self.device)
         last = self.last[idx]
         return Batch(
-            obs=self.observations(idx),
+            observations=self.observations(idx),
             actions=self.actions[idx],
             rewards=self.reward_sums[idx],
             discounts=self.discounts[idx],
             dones=self.dones[last],
-            next_obs=self.observations(last, next_obs=True),
+            next_observations=self.observations(last, next_obs=True),
             next_actions=self.next_actions[last],
         )
 
@@ -184,13 +190,10 @@ class OfflineAgent(nn.Module):
             repr_dim = self.encoder.features_dim
         else:
             repr_dim = obs_shape[0]
-        self.critic = DrQCritic(repr_dim, action_dim, features_dim, hidden_dim)
-        self.critic_target = DrQCritic(repr_dim, action_dim, features_dim, hidden_dim)
-        self.actor = DrQActor(repr_dim, action_dim, features_dim, hidden_dim)
-        self.critic.apply(orthogonal_init)
-        self.actor.apply(orthogonal_init)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.requires_grad_(False)
+        # DrQ-v2's critic: two separate heads, gain-1 orthogonal init
+        self.actor, self.critic, self.critic_target = build_actor_critic(
+            repr_dim, action_dim, features_dim, hidden_dim, q_heads="separate", q_head_init="linear"
+        )
         critic_params = list(self.critic.parameters())
         if self.encoder is not None:
             if spec.encoder == "trained":
@@ -202,24 +205,26 @@ class OfflineAgent(nn.Module):
 
     def encode(self, obs: th.Tensor) -> th.Tensor:
         """Flat conv features of uint8 pixels (regularised in training mode only), or the states."""
-        return obs if self.encoder is None else self.encoder(obs.float() / 255.0)
+        return obs if self.encoder is None else self.encoder(obs)
+
+    def q_values(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """Each Q head's ``(B, 1)`` values of ``actions`` from :meth:`encode`'s features."""
+        return tuple(self.critic(features, actions))
 
     @th.no_grad()
     def td_target(self, batch: Batch) -> th.Tensor:
-        """The SARSA target with the data's next action; ``next_obs`` is encoded by the online
-        encoder in the current mode (in training, regularised as DrQ-v2 and the released A-LIX do)."""
-        next_q = th.min(*self.critic_target(self.encode(batch.next_obs), batch.next_actions))
-        return batch.rewards + (1.0 - batch.dones) * batch.discounts * next_q
+        """The SARSA target ``R + (1 - d) gamma^m min_i Q'_i(s', a')`` with the data's next action;
+        ``s'`` is encoded by the online encoder in the current mode (in training, regularised as
+        DrQ-v2 and the released A-LIX do)."""
+        next_q = th.min(*self.critic_target(self.encode(batch.next_observations), batch.next_actions))
+        return bootstrapped_target(batch.rewards, batch.dones, batch.discounts, next_q)
 
-    def critic_loss(self, features: th.Tensor, actions: th.Tensor, target: th.Tensor) -> th.Tensor:
-        """DrQ-v2's critic loss: the sum of both heads' mean squared TD errors."""
-        q1, q2 = self.critic(features, actions)
-        return F.mse_loss(q1, target) + F.mse_loss(q2, target)
+    critic_loss = staticmethod(TD3ALIX.critic_loss)  # DrQ-v2's: the sum of the heads' MSEs
 
     def evaluation_step(self, batch: Batch) -> th.Tensor:
         """One SGD step of policy evaluation, then the EMA of the target; returns the loss (detached)."""
         target = self.td_target(batch)
-        loss = self.critic_loss(self.encode(batch.obs), batch.actions, target)
+        loss = self.critic_loss(self.q_values(self.encode(batch.observations), batch.actions), target)
         self.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()  # an A-LIX encoder's NDProbe measures ND and steps S here
         self.critic_optimizer.step()

@@ -3,7 +3,8 @@
 :func:`write_outputs` takes the ``results`` dict of :func:`sb3_alix.analysis.offline.run_experiment`
 and writes into one folder ``table.md``, ``results.json``, ``curves.csv``, ``fig2_td_loss.png``,
 ``fig3_q_pearson.png`` and ``fig7_nd.png``. ``python -m sb3_alix.analysis.report RESULTS.json``
-redraws them from a saved ``results.json``.
+redraws them from a saved ``results.json`` (:func:`load_results` also reads files written before the
+measurement keys became the diagnostics callback's, docs/diagnostics.md).
 """
 
 from __future__ import annotations
@@ -48,6 +49,23 @@ SCALE_ROWS = {
     "heldout_transitions": "held-out transitions (next data seed), for the held-out curves",
 }
 PAPER_JACOBIAN_RATIO = 2.85  # non-augmented / augmented encoder Jacobian norm (section 3.3)
+
+
+# keys of results.json files written before the offline experiment shared the callback's measurement
+RENAMED_KEYS = {
+    "td_error_zero_reward": "td_loss_zero_reward",
+    "td_error_nonzero_reward": "td_loss_nonzero_reward",
+}
+
+
+def load_results(path: Path | str) -> dict:
+    """A saved ``results.json``, its older key names (:data:`RENAMED_KEYS`, also ``heldout_``) renamed."""
+    results = json.loads(Path(path).read_text())
+    renamed = {**RENAMED_KEYS, **{f"heldout_{old}": f"heldout_{new}" for old, new in RENAMED_KEYS.items()}}
+    for agent in results["agents"].values():
+        for run in agent["seeds"].values():
+            run["evaluation"] = [{renamed.get(k, k): v for k, v in row.items()} for row in run["evaluation"]]
+    return results
 
 
 def seed_runs(results: dict, name: str) -> list[dict]:
@@ -279,7 +297,7 @@ def plot_td_loss(results: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
     for ax, key, title in zip(
         axes,
-        ("td_loss", "td_error_zero_reward", "td_error_nonzero_reward"),
+        ("td_loss", "td_loss_zero_reward", "td_loss_nonzero_reward"),
         ("training TD loss", "TD error, zero-reward transitions", "TD error, non-zero-reward transitions"),
         strict=True,
     ):
@@ -352,8 +370,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("results", type=Path, help="a results.json written by sb3_alix.analysis.offline")
     parser.add_argument("--out", type=Path, help="output folder (default: the results' folder)")
     args = parser.parse_args(argv)
-    results = json.loads(args.results.read_text())
-    print(write_outputs(results, args.out or args.results.parent))
+    print(write_outputs(load_results(args.results), args.out or args.results.parent))
 
 
 if __name__ == "__main__":

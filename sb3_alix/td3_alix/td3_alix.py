@@ -183,7 +183,8 @@ class TD3ALIX(OffPolicyAlgorithm):
         next_q = th.min(*self.critic_target(next_features, next_actions))
         return bootstrapped_target(data.rewards, data.dones, discounts, next_q)
 
-    def critic_loss(self, q_values: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
+    @staticmethod
+    def critic_loss(q_values: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
         """DrQ-v2's critic loss: the sum over the heads of the mean squared TD errors."""
         q1, *others = q_values
         loss = F.mse_loss(q1, target)
