@@ -326,22 +326,24 @@ class LIX(_TrainOnlyRegularizer):
 # --------------------------------------------------------------------------------------------
 # The normalised discontinuity score (section 3.3, eq. 2)
 # --------------------------------------------------------------------------------------------
-def _neighbour_differences(grad_map: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-    """The 8 neighbours (3x3 window minus centre, replicate-padded) of every position.
+_NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
 
-    :param grad_map: ``(..., H, W)``. :return: ``(neighbours (8, ..., H, W), centre (..., H, W))``.
+
+def _neighbour_energies(grad_map: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """Means over the 8 neighbours ``g_n`` (3x3 window minus centre, replicate borders) of every
+    position of ``grad_map`` ``(..., H, W)``: ``(noise = mean_n (g_n - g)^2, signal = mean_n g_n^2)``,
+    accumulated one neighbour at a time (no stack of 8 shifted copies).
     """
     height, width = grad_map.shape[-2:]
-    lead = grad_map.shape[:-2]
     padded = F.pad(grad_map.reshape(-1, 1, height, width), (1, 1, 1, 1), mode="replicate")
-    padded = padded.reshape(*lead, height + 2, width + 2)
-    neighbours = [
-        padded[..., 1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width]
-        for dy in (-1, 0, 1)
-        for dx in (-1, 0, 1)
-        if (dy, dx) != (0, 0)
-    ]
-    return th.stack(neighbours), grad_map
+    padded = padded.reshape(*grad_map.shape[:-2], height + 2, width + 2)
+    noise, signal, diff = th.zeros_like(grad_map), th.zeros_like(grad_map), th.empty_like(grad_map)
+    for dy, dx in _NEIGHBOURS:
+        neighbour = padded[..., 1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width]
+        th.sub(neighbour, grad_map, out=diff)
+        noise.addcmul_(diff, diff)
+        signal.addcmul_(neighbour, neighbour)
+    return noise.div_(len(_NEIGHBOURS)), signal.div_(len(_NEIGHBOURS))
 
 
 _MEAN_CHUNK_ELEMENTS = 2**20
@@ -352,8 +354,7 @@ def _batch_mean_float64(grad: th.Tensor) -> th.Tensor:
     more than the rest of ND): the batch is summed in float64 a chunk of about
     :data:`_MEAN_CHUNK_ELEMENTS` elements at a time. A float64 sum of float32 values is exact in any
     order unless their magnitudes span more than ~2^20, so the chunking practically never changes a
-    bit; a float32 mean would (the ``"paper"`` form divides by small centres), and would overflow
-    for entries above ``3e38 / B``.
+    bit.
     """
     batch = grad.shape[0]
     per_chunk = max(1, _MEAN_CHUNK_ELEMENTS // max(1, grad[0].numel()))
@@ -365,14 +366,17 @@ def _batch_mean_float64(grad: th.Tensor) -> th.Tensor:
 
 
 def nd_score(
-    grad: th.Tensor, form: str = "released", eps: float = 1e-20, batch_mean: bool = True
+    grad: th.Tensor,
+    form: str = "released",
+    eps: float = 1e-20,
+    batch_mean: bool = True,
+    float64_mean: bool = True,
 ) -> th.Tensor:
     """Normalised discontinuity (ND) of a gradient (or feature) map ``(B, C, H, W)``.
 
-    Both forms first average over the batch (``batch_mean``, as the released code does) with
-    float64 accumulation, and then work in float64 on the small mean map, so that the squares of
-    huge gradients cannot overflow; they use the 8 neighbours of each position with replicate
-    borders:
+    Both forms first average over the batch (``batch_mean``, as the released code does), then work
+    in float64 on the small mean map (so that the squares of huge gradients cannot overflow), with
+    the 8 neighbours of each position and replicate borders:
     ``noise = mean_n (g_n - g)^2`` (the paper's ``D``, eq. in section 3.3).
 
     * ``"released"`` -- the dual update's score: ``mean log(1 + noise / (mean_n g_n^2 + eps))``,
@@ -380,18 +384,25 @@ def nd_score(
       over positions; this is what the A-LIX code measures, target 0.535 / 0.635 / 0.75.
     * ``"paper"`` -- the analysis metric of section 3.3: ``mean noise / (g^2 + eps)``.
 
-    :return: a float32 scalar tensor, finite for all-zero input and every finite gradient.
+    :param float64_mean: accumulate the batch mean in float64 (``True``: exact for float32 input,
+        for measurements; the ``"paper"`` form divides by small centres and shows float32 rounding)
+        or in the map's own dtype (``False``: one fused pass, the released code's op; what
+        :class:`NDProbe` uses on every update). A float32 mean overflows, and ND is NaN, only for
+        entries above ``3e38 / B``.
+    :return: a float32 scalar tensor, finite for all-zero input and (``float64_mean``) every finite map.
     """
     if grad.dim() != 4:
         raise ValueError(f"nd_score expects a (B, C, H, W) map, got shape {tuple(grad.shape)}")
-    g = _batch_mean_float64(grad.detach()) if batch_mean else grad.detach().double()
-    neighbours, centre = _neighbour_differences(g)
-    noise = (neighbours - centre).pow(2).mean(0)
+    grad = grad.detach()
+    if not batch_mean:
+        g = grad.double()
+    else:
+        g = _batch_mean_float64(grad) if float64_mean else grad.mean(0).double()
+    noise, signal = _neighbour_energies(g)
     if form == "released":
-        signal = neighbours.pow(2).mean(0)
         return th.log1p(noise / (signal + eps)).mean().float()
     if form == "paper":
-        return (noise / (centre.pow(2) + eps)).mean().float()
+        return (noise / (g.pow(2) + eps)).mean().float()
     raise ValueError(f"unknown ND form {form!r}; valid: 'released', 'paper'")
 
 
@@ -550,7 +561,7 @@ class NDProbe(nn.Module):
         self.backward_passes += 1
         if not measure:
             return
-        nd = nd_score(grad)
+        nd = nd_score(grad, float64_mean=False)  # one pass over the gradient, as the released code
         self.last_nd = nd
         self._nd_sum = nd if self._nd_sum is None else self._nd_sum + nd
         self._nd_count += 1
