@@ -5,7 +5,7 @@
   fence, or none, fails :func:`test_every_fence_names_a_known_language`.
 * Where: the shell blocks of one page run in page order in one scratch folder (a later block may continue
   an earlier one: ``--resume``, the report over the runs), which holds links to the checkout's ``.venv``,
-  ``train.py``, ``zoo_configs``, ``benchmarks`` and build files, with ``.venv/bin`` first on ``PATH``;
+  ``train.py``, ``zoo_configs``, ``benchmarks``, ``tests`` and build files, with ``.venv/bin`` first on ``PATH``;
   each Python block runs in a scratch folder of its own.
 * Budgets, rewritten explicitly (:func:`shell_command` and :class:`TinyBudget`, each rule with its
   reason): train.py runs get ``-n 32``, one 1-episode evaluation, ``-params`` with a tiny replay and
@@ -47,6 +47,7 @@ LINKED = [
     "train.py",
     "zoo_configs",
     "benchmarks",
+    "tests",
     "Makefile",
     "setup.cfg",
     "pyproject.toml",
