@@ -358,6 +358,21 @@ def test_write_head_never_crossed_after_wrap():
     np.testing.assert_array_equal(s.next_observations.numpy()[0, :, 0, 0], [19, 20, 21])
 
 
+@pytest.mark.parametrize("tail_windows", [True, False])
+def test_tail_windows_after_wrap(tail_windows):
+    """A wrapped ring: an old episode's last transition (still intact) and the newest two are window
+    starts only with tail_windows=True; windows never run past the newest slot either way."""
+    buf = one_env_buffer(size=12, n_steps=3, tail_windows=tail_windows)
+    play(buf, frames_of(range(1, 8)), end="truncated")  # 6 steps: slots 0-5
+    play(buf, frames_of(range(11, 20)))  # 8 steps, unfinished: slots 6-11, 0, 1 (pos 2)
+    # slots 2-4 lost frames to the write head; 5 is the first episode's last step; 0, 1 the newest
+    expected = [0, 1, 5, 6, 7, 8, 9, 10, 11] if tail_windows else [6, 7, 8, 9, 10, 11]
+    np.testing.assert_array_equal(np.flatnonzero(buf.sampleable(np.arange(12), np.zeros(12, int))), expected)
+    s = buf._get_samples(np.array([10, 11]), env_indices=np.zeros(2, int))
+    np.testing.assert_allclose(s.discounts.numpy()[:, 0], [0.125, 0.125])
+    np.testing.assert_array_equal(s.next_observations.numpy()[:, :, 0, 0], [[16, 17, 18], [17, 18, 19]])
+
+
 def test_overwritten_start_frames_only_lose_episode_beginnings():
     buf = one_env_buffer(size=12, min_episode_length=12)  # a single start frame kept
     play(buf, frames_of(range(10, 16)), end="terminated")  # 5 steps
@@ -461,6 +476,7 @@ def test_too_large_buffer_raises_before_allocating(monkeypatch):
         (dict(gamma=1.5), "gamma must be in"),
         (dict(min_episode_length=0), "min_episode_length must be a positive int, got 0"),
         (dict(buffer_size=6, n_envs=2), "buffer_size=6 gives 3 slots per env"),
+        (dict(tail_windows=1), "tail_windows must be True or False, got 1"),
     ],
 )
 def test_bad_arguments_raise(kwargs, match):

@@ -298,6 +298,39 @@ def test_probe_inactive_in_eval_and_no_grad():
     assert probe.last_nd is None and shift.adam_steps.item() == 0
 
 
+def test_probe_without_shift_measures_every_log_every_th_pass():
+    probe = NDProbe(log_every=3)
+    z = th.randn(2, 2, 6, 6, requires_grad=True)
+    measured = []
+    for _ in range(7):
+        probe.last_nd = None
+        probe(z).backward(th.randn(2, 2, 6, 6))
+        measured.append(probe.last_nd is not None)
+    assert measured == [True, False, False, True, False, False, True]
+    assert probe.backward_passes == 7 and probe._nd_count == 3
+    shift = AdaptiveShift(initial_shift=1.0)
+    probe = NDProbe(shift, log_every=3)  # an S to step: every pass
+    for _ in range(4):
+        probe(z).backward(th.randn(2, 2, 6, 6))
+    assert probe._nd_count == 4 and shift.adam_steps.item() == 4
+
+
+def test_batch_mean_by_chunks_equals_one_float64_mean(monkeypatch):
+    """nd_score's float64 batch mean in several chunks: bit for bit ``grad.double().mean(0)``
+    here; the probe's float32 mean agrees to float32 rounding."""
+    from sb3_alix import layers
+
+    monkeypatch.setattr(layers, "_MEAN_CHUNK_ELEMENTS", 3 * 2 * 5 * 5)  # 3 samples per chunk
+    grad = th.randn(16, 2, 5, 5, generator=th.Generator().manual_seed(0)) * th.logspace(-3, 3, 16).view(
+        16, 1, 1, 1
+    )
+    assert th.equal(layers._batch_mean_float64(grad), grad.double().mean(0))
+    for form in ("released", "paper"):
+        assert nd_score(grad, form).item() == pytest.approx(
+            nd_score(grad, form, float64_mean=False).item(), rel=1e-5
+        )
+
+
 def test_alix_radius_follows_s():
     shift = AdaptiveShift(initial_shift=0.0)
     layer = ALIX(shift)
