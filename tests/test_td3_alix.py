@@ -34,7 +34,7 @@ def test_drqv2_layout():
     # S is a buffer, never an optimised parameter
     assert "S" in dict(model.encoder.adaptive_shift.named_buffers())
     # separate trunks of the DrQ-v2 widths
-    assert model.actor.trunk[0].out_features == 50 and model.critic.q1[0].in_features == 50 + 2
+    assert model.actor.trunk[0].out_features == 50 and model.critic.head_layers()[0].in_features == 50 + 2
 
 
 def test_replay_is_frame_deduplicating_n_step():
@@ -55,6 +55,27 @@ def test_actor_loss_never_reaches_encoder_or_s():
     (-th.min(*model.critic(features.detach(), actions)).mean()).backward()
     assert all(p.grad is None for p in model.encoder.parameters())
     assert th.equal(model.encoder.adaptive_shift.S, s_before)
+
+
+def test_critic_interface_by_hand():
+    """td_target / q_values / critic_loss (what train() and the diagnostics use) against numpy:
+    with std 0 the target action is the actor's mean."""
+    model = fixture_model(n_steps=3)
+    model.learn(80)
+    model.policy.set_training_mode(False)
+    data = model.replay_buffer.sample(8)
+    with th.no_grad():
+        target = model.td_target(data, std=0.0).numpy()
+        next_features = model.policy.encode(data.next_observations)
+        next_q = th.cat(model.critic_target(next_features, model.actor(next_features)), 1).numpy()
+        features = model.policy.encode(data.observations)
+        q1, q2 = model.q_values(features, data.actions)
+        loss = model.critic_loss((q1, q2), th.as_tensor(target)).item()
+    r, d, g = (t.numpy() for t in (data.rewards, data.dones, data.discounts))
+    assert np.allclose(g, 0.99**3) and (d == 0).all()  # mid-episode 3-step windows (50-step episodes)
+    np.testing.assert_allclose(target, r + (1 - d) * g * next_q.min(1, keepdims=True), rtol=1e-5)
+    expected = np.mean((q1.numpy() - target) ** 2) + np.mean((q2.numpy() - target) ** 2)
+    assert loss == pytest.approx(expected, rel=1e-5)
 
 
 def test_critic_update_moves_s_and_target_is_an_ema():
