@@ -18,8 +18,9 @@ are kept); ``python train.py --resume <run folder>`` continues it with its origi
 SIGTERM writes a checkpoint at the current step, leaves the final model unwritten, prints how to
 resume and exits with 130 / 143.
 
-``--demo`` runs a reduced-scale job (about 5 minutes on a 2-core CPU; the numbers it changes are
-printed) instead of the paper's budget.
+``--demo`` runs a reduced-scale job (2000 agent steps, 1000 updates; the numbers it changes are
+printed) instead of the paper's budget: 53 min wall, 28 min of CPU time, measured on 2 CPU cores
+shared with other jobs (``make train``, seed 0).
 """
 
 from __future__ import annotations
