@@ -44,7 +44,7 @@ from sb3_alix.evaluation.reference_dmc import (
     PAPER_WILCOXON_P_VALUES,
 )
 from sb3_alix.evaluation.score_ranges import FIXTURE_REFERENCES, REFERENCE_POLICIES, is_atari, is_fixture
-from sb3_alix.runs import MARKER, seed_folders, zoo_run_dirs
+from sb3_alix.runs import EVALUATIONS, MARKER, run_number, seed_folders, zoo_run_dirs
 
 matplotlib.use("Agg")
 
@@ -156,7 +156,7 @@ def load_run(
 
 def run_folders(log_folder: Path, algo: str, env: str) -> tuple[list[tuple[int, Path]], list[str]]:
     """``(run id, rl-zoo3 run folder)`` of ``algo`` on ``env`` in either layout, and notes on odd folders."""
-    found = [(int(p.name.rsplit("_", 1)[1]), p) for p in zoo_run_dirs(log_folder, algo, env)]
+    found = [(run_number(p), p) for p in zoo_run_dirs(log_folder, algo, env)]
     seeds = seed_folders(log_folder, algo, env)
     if found and seeds:
         raise ValueError(
@@ -198,7 +198,7 @@ def load_runs(
             length = score_ranges.FIXTURE_EPISODE_LENGTH if is_fixture(env) else None
             without: list[tuple[int, Path]] = []
             for run_id, folder in folders:
-                npz = folder / "evaluations.npz"
+                npz = folder / EVALUATIONS
                 if not npz.is_file():
                     without.append((run_id, folder))
                     continue
