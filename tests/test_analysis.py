@@ -222,6 +222,7 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
     ).read_text()
 
 
+@pytest.mark.slow
 def test_seed_workers_give_the_sequential_results(tmp_path):
     config = OfflineConfig(
         transitions=500, image_size=24, eval_steps=4, improve_steps=2, batch_size=8, seeds=(0, 1),

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes.util
+import os
+import subprocess
+import sys
 import warnings
 
 import gymnasium as gym
@@ -333,3 +337,21 @@ def test_fixture_passes_sb3_checker():
         warnings.filterwarnings("ignore", message="The minimal resolution")  # NatureCNN's; ours is fine
         for env_id in FIXTURE_TASKS:
             sb3_check_env(gym.make(env_id).unwrapped, warn=True)
+
+
+@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is not None, reason="OSMesa is installed here")
+def test_missing_gl_backend_names_mujoco_gl_first():
+    """With MUJOCO_GL=osmesa and no OSMesa library, the error names the backend and the fix, not
+    dm_control's later 'cannot schedule new futures after shutdown'."""
+    code = "import gymnasium as gym, sb3_alix; gym.make('dmc-cheetah-run').reset(seed=0)"
+    # dm_control sets PYOPENGL_PLATFORM in this process once it has rendered: the child picks its own
+    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"} | {"MUJOCO_GL": "osmesa"}
+    result = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode != 0
+    errors = [line for line in result.stderr.splitlines() if line.startswith(("RuntimeError", "OpenGL"))]
+    assert errors[0].startswith(
+        "RuntimeError: MuJoCo could not create an OpenGL context with MUJOCO_GL='osmesa'"
+    )
+    assert "MUJOCO_GL=egl" in errors[0]

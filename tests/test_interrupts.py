@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch as th
+from equality import assert_equal
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_alix.checkpoints import validate
@@ -47,21 +47,6 @@ def uninterrupted(tmp_path_factory) -> Path:
 
 def files(folder: Path) -> dict[str, int]:
     return {str(p.relative_to(folder)): p.stat().st_size for p in folder.rglob("*") if p.is_file()}
-
-
-def assert_equal(a, b, path: str) -> None:
-    if isinstance(a, dict):
-        assert a.keys() == b.keys(), path
-        for key in a:
-            assert_equal(a[key], b[key], f"{path}/{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_equal(x, y, f"{path}[{i}]")
-    elif isinstance(a, th.Tensor):
-        assert th.equal(a, b), f"{path} differs"
-    else:
-        assert a == b, f"{path}: {a} != {b}"
 
 
 def assert_same_final_policy(run: Path, reference: Path) -> None:

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from equality import assert_equal
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_zip_file
@@ -82,23 +83,6 @@ def state_of(model) -> dict:
         "n_updates": model._n_updates,
         "buffer": {k: v for k, v in vars(model.replay_buffer).items() if isinstance(v, np.ndarray)},
     }
-
-
-def assert_equal(a, b, path="") -> None:
-    if isinstance(a, dict):
-        assert a.keys() == b.keys(), path
-        for key in a:
-            assert_equal(a[key], b[key], f"{path}/{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_equal(x, y, f"{path}[{i}]")
-    elif isinstance(a, th.Tensor):
-        assert th.equal(a, b), f"{path} differs by {(a.double() - b.double()).abs().max().item()}"
-    elif isinstance(a, np.ndarray):
-        assert np.array_equal(a, b), path
-    else:
-        assert a == b, f"{path}: {a} != {b}"
 
 
 @pytest.mark.parametrize("agent", list(AGENTS))

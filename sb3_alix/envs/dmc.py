@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 from collections import deque
 from collections.abc import Iterator
 from typing import Any
@@ -164,6 +165,18 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         """The wrapped dm_control environment."""
         return self._env
 
+    def _new_camera(self) -> engine.Camera:
+        """The camera (its first use creates MuJoCo's OpenGL context: a missing backend fails here)."""
+        try:
+            return engine.Camera(self._env.physics, self.image_size, self.image_size, self.camera_id)
+        except Exception as error:  # dm_control raises OpenGL/EGL/ctypes errors of several kinds
+            backend = os.environ.get("MUJOCO_GL")
+            raise RuntimeError(
+                f"MuJoCo could not create an OpenGL context with MUJOCO_GL={backend!r} "
+                f"({type(error).__name__}: {error}); use MUJOCO_GL=egl (headless) or install that "
+                f"backend's library (osmesa: Debian package libosmesa6)"
+            ) from None
+
     def _render_frame(self) -> np.ndarray:
         image = self._camera.render(render_flag_overrides=self._render_flags)
         return np.ascontiguousarray(image.transpose(2, 0, 1))  # the camera reuses its buffer: copy
@@ -182,7 +195,7 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
             self._random.seed(seed)
         time_step = self._env.reset()
         # reach_duplo recompiles its physics on every reset: the camera must follow it
-        self._camera = engine.Camera(self._env.physics, self.image_size, self.image_size, self.camera_id)
+        self._camera = self._new_camera()
         frame = self._render_frame()
         self._frames.extend([frame] * self.frame_stack)
         self._needs_reset = False
@@ -227,7 +240,7 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         if snapshot["physics"] is not None:
             self._env._physics.free()
             self._env._physics = snapshot["physics"].copy(share_model=False)
-            self._camera = engine.Camera(self._env.physics, self.image_size, self.image_size, self.camera_id)
+            self._camera = self._new_camera()
         self._env._step_count = snapshot["step_count"]
         self._env._reset_next_step = snapshot["reset_next_step"]
         self._frames.clear()

@@ -225,6 +225,11 @@ class TD3ALIXPolicy(BasePolicy):
             raise ValueError(
                 f"q_head_init must be one of {sorted(Q_HEAD_GAINS)} (or None: the preset's), got {q_head_init!r}"
             )
+        if not normalize_images:
+            raise ValueError(
+                "normalize_images=False is not supported: the encoder scales uint8 pixels itself "
+                "(ALIXCnn.preprocess); pass float observations in [0, 1] to skip the scaling"
+            )
         encoder_kwargs = dict(encoder_kwargs or {})
         if "projection" in encoder_kwargs or "features_dim" in encoder_kwargs:
             raise ValueError(
@@ -260,8 +265,9 @@ class TD3ALIXPolicy(BasePolicy):
         self.critic.optimizer = self.optimizer_class(critic_params, lr=lr, **self.optimizer_kwargs)
 
     def encode(self, obs: PyTorchObs) -> th.Tensor:
-        """Flat conv features of (uint8) observations; regularised only in training mode."""
-        return self.extract_features(obs, self.encoder)
+        """Flat conv features of (uint8) observations, scaled by :meth:`ALIXCnn.preprocess`; regularised
+        only in training mode."""
+        return self.encoder(obs)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic)

@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 import torch as th
 
 import sb3_alix  # noqa: F401  (env ids)
@@ -45,8 +44,13 @@ def state_digests(model) -> dict[str, str]:
 def td3_case(algo: str, **kwargs):
     from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug
 
-    cls = {"td3_alix": TD3ALIX, "td3_lix": TD3LIX, "drqv2": DrQV2, "drqv2_adaptive": DrQV2Adaptive,
-           "td3_noaug": TD3NoAug}[algo]
+    cls = {
+        "td3_alix": TD3ALIX,
+        "td3_lix": TD3LIX,
+        "drqv2": DrQV2,
+        "drqv2_adaptive": DrQV2Adaptive,
+        "td3_noaug": TD3NoAug,
+    }[algo]
     params = {**TD3_SMALL, **kwargs}
     return cls("CnnPolicy", gym.make("pixel-reach"), seed=0, **params)
 
@@ -69,7 +73,9 @@ CASES = {
     "drqv2_adaptive": lambda: td3_case("drqv2_adaptive", **TD3_RECORDED_DEFAULTS),
     "td3_noaug": lambda: td3_case("td3_noaug", **TD3_RECORDED_DEFAULTS),
     "dqn_alix": lambda: dqn_case("dqn_alix"),
-    "dqn_alix_no_per": lambda: dqn_case("dqn_alix", prioritized_replay=False, distributional=False, noisy=False),
+    "dqn_alix_no_per": lambda: dqn_case(
+        "dqn_alix", prioritized_replay=False, distributional=False, noisy=False
+    ),
     "der": lambda: dqn_case("der"),
 }
 
