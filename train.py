@@ -18,9 +18,9 @@ are kept); ``python train.py --resume <run folder>`` continues it with its origi
 SIGTERM writes a checkpoint at the current step, leaves the final model unwritten, prints how to
 resume and exits with 130 / 143.
 
-``--demo`` runs a reduced-scale job (2000 agent steps, 1000 updates; the numbers it changes are
-printed) instead of the paper's budget: 53 min wall, 28 min of CPU time, measured on 2 CPU cores
-shared with other jobs (``make train``, seed 0).
+``--demo`` runs a reduced-scale job (2000 agent steps: 1000 of random actions, then 500 updates; the numbers
+it changes are printed) instead of the paper's budget: ``make train`` (seed 0) took 5.7 min on an idle
+2-core CPU.
 """
 
 from __future__ import annotations
