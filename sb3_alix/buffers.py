@@ -41,6 +41,11 @@ than ``n`` then give no samples.
 ``VecFrameStack``. An episode that stops without ``done`` (``learn()`` called again resets the env) is
 closed by marking its last stored transition truncated, so its targets bootstrap from its last
 ``next_obs`` and never run into the next episode.
+
+On a CUDA device the sampled batch is built in pinned (page-locked) host memory, the stacks gathered
+straight into it, and copied to the device without blocking the host (:class:`PinnedStaging`); on the
+CPU the tensors share the sampled numpy arrays' memory, as SB3's ``to_torch(copy=False)``. The frames
+stay in host memory on every device.
 """
 
 from __future__ import annotations
@@ -57,13 +62,75 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
 
+class PinnedBuffer:
+    """One pinned host tensor (``array`` is its numpy view) and the CUDA event recorded after the last
+    copy out of it."""
+
+    def __init__(self, shape: tuple[int, ...], dtype: np.dtype) -> None:
+        self.host = th.from_numpy(np.empty(shape, dtype=dtype)).pin_memory()
+        self.array: np.ndarray = self.host.numpy()
+        self.copied = th.cuda.Event()
+
+    def wait(self) -> None:
+        """Block the host until the last copy out of this buffer has finished (at once if none was made)."""
+        self.copied.synchronize()
+
+    def to(self, device: th.device) -> th.Tensor:
+        """Start the copy of ``array`` to ``device`` without blocking the host; returns the device tensor
+        (stream order makes it safe to use right away)."""
+        out = self.host.to(device, non_blocking=True)
+        self.copied.record(th.cuda.current_stream(device))
+        return out
+
+
+class PinnedStaging:
+    """Reused pinned host buffers for the batches a replay buffer sends to a CUDA device.
+
+    A copy from pageable memory (SB3's ``th.tensor(array, device=...)``) blocks the host until it has
+    finished; one from pinned memory with ``non_blocking=True`` does not, so the next batch is sampled
+    while this one travels. Each batch entry (``name``, shape, dtype) cycles through ``depth`` buffers,
+    allocated on first use; :meth:`buffer` waits for the copy last started from the buffer it hands out,
+    so a copy in flight is never overwritten. Memory: ``depth`` buffers per entry and distinct batch shape.
+
+    :param device: the CUDA device the batches go to.
+    :param depth: buffers per entry (2: the batch being written and the one in flight).
+    """
+
+    def __init__(self, device: th.device | str, depth: int = 2) -> None:
+        device = th.device(device)
+        if device.type != "cuda":
+            raise ValueError(f"PinnedStaging needs a CUDA device, got device={str(device)!r}")
+        if not (isinstance(depth, int) and depth >= 1):
+            raise ValueError(f"depth must be a positive int, got {depth!r}")
+        self.device, self.depth = device, depth
+        self._rings: dict[tuple, list[PinnedBuffer]] = {}
+        self._turns: dict[tuple, int] = {}
+
+    def buffer(self, name: str, shape: tuple[int, ...], dtype: np.dtype) -> PinnedBuffer:
+        """The next pinned buffer of entry ``name`` with ``shape`` and ``dtype``, free to be written."""
+        key = (name, tuple(shape), np.dtype(dtype))
+        ring = self._rings.setdefault(key, [])
+        turn = self._turns.get(key, 0)
+        self._turns[key] = (turn + 1) % self.depth
+        if turn == len(ring):
+            ring.append(PinnedBuffer(key[1], key[2]))
+        ring[turn].wait()
+        return ring[turn]
+
+    def to_device(self, name: str, array: np.ndarray) -> th.Tensor:
+        """``array`` on the device, through the next pinned buffer of entry ``name``."""
+        staged = self.buffer(name, array.shape, array.dtype)
+        staged.array[...] = array
+        return staged.to(self.device)
+
+
 class FrameStackNStepReplayBuffer(ReplayBuffer):
     """N-step replay buffer storing about one frame per transition (see the module docstring).
 
     :param buffer_size: max number of transitions (over all envs, split evenly like SB3's)
     :param observation_space: 3-D uint8 ``Box`` ``(frame_stack * c, H, W)``, newest frame last
     :param action_space: action space
-    :param device: torch device of the sampled tensors
+    :param device: torch device of the sampled tensors (CUDA: through :class:`PinnedStaging`)
     :param n_envs: number of parallel envs
     :param optimize_memory_usage: must be ``False`` (frames are already shared between obs and next_obs)
     :param handle_timeout_termination: bootstrap through ``infos[i]["TimeLimit.truncated"]`` endings
@@ -171,6 +238,41 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         self._step = np.zeros(n_envs, dtype=np.int64)
         self._start_id = np.zeros(n_envs, dtype=np.int64)
         self._n_starts = np.zeros(n_envs, dtype=np.int64)
+        self._staging: PinnedStaging | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # pinned buffers and CUDA events are not picklable; the staging is rebuilt on the next sample
+        return {**self.__dict__, "_staging": None}
+
+    @property
+    def staging(self) -> PinnedStaging | None:
+        """The pinned staging of the batches when :attr:`device` is CUDA, else ``None`` (follows a change
+        of ``device``, as SB3's ``load_replay_buffer`` makes)."""
+        if self.device.type != "cuda":
+            return None
+        staging = self.__dict__.get("_staging")  # absent in buffers pickled before staging existed
+        if staging is None or staging.device != self.device:
+            staging = self._staging = PinnedStaging(self.device)
+        return staging
+
+    def _to_device(self, name: str, array: np.ndarray) -> th.Tensor:
+        """Batch entry ``name`` as a tensor on :attr:`device` (the CPU: sharing ``array``'s memory)."""
+        staging = self.staging
+        if staging is None:
+            return self.to_torch(array, copy=False)
+        return staging.to_device(name, array)
+
+    def _stacks_to_device(
+        self, name: str, rows: np.ndarray, envs: np.ndarray, env: VecNormalize | None
+    ) -> th.Tensor:
+        """The (normalised) stacks of frame ``rows`` of ``envs`` on :attr:`device`; on CUDA without
+        normalisation they are gathered straight into a pinned buffer."""
+        staging = self.staging
+        if staging is None or env is not None:
+            return self._to_device(name, self._normalize_obs(self._gather_stacks(rows, envs), env))  # type: ignore[arg-type]
+        staged = staging.buffer(name, (len(rows), *self.obs_shape), self.frames.dtype)
+        self._gather_stacks(rows, envs, out=staged.array)
+        return staged.to(staging.device)
 
     @property
     def nbytes(self) -> int:
@@ -343,23 +445,28 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         next_rows = np.where(
             first_steps + last[:, None] - lag >= 0, (last_inds[:, None] - lag) % size, start_rows
         )
-        obs = self._gather_stacks(obs_rows, envs)
-        next_obs = self._gather_stacks(next_rows, envs)
 
         return ReplayBufferSamples(
-            observations=self.to_torch(self._normalize_obs(obs, env), copy=False),  # type: ignore[arg-type]
-            actions=self.to_torch(self.actions[batch_inds, env_indices], copy=False),
-            next_observations=self.to_torch(self._normalize_obs(next_obs, env), copy=False),  # type: ignore[arg-type]
-            dones=self.to_torch(dones.astype(np.float32), copy=False),
-            rewards=self.to_torch(returns, copy=False),
-            discounts=self.to_torch(discounts, copy=False),
+            observations=self._stacks_to_device("observations", obs_rows, envs, env),
+            actions=self._to_device("actions", self.actions[batch_inds, env_indices]),
+            next_observations=self._stacks_to_device("next_observations", next_rows, envs, env),
+            dones=self._to_device("dones", dones.astype(np.float32)),
+            rewards=self._to_device("rewards", returns),
+            discounts=self._to_device("discounts", discounts),
         )
 
-    def _gather_stacks(self, rows: np.ndarray, envs: np.ndarray) -> np.ndarray:
-        """Stacks ``(batch, k*c, H, W)`` from frame ``rows`` ``(batch, k)`` of ``envs`` ``(batch, 1)``."""
+    def _gather_stacks(self, rows: np.ndarray, envs: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Stacks ``(batch, k*c, H, W)`` from frame ``rows`` ``(batch, k)`` of ``envs`` ``(batch, 1)``,
+        written into ``out`` (a C-contiguous array of that shape and the frames' dtype) when given."""
         flat = self.frames.reshape(-1, *self.frame_shape)
-        stacks = np.take(flat, rows * self.n_envs + envs, axis=0)
-        return stacks.reshape(len(rows), *self.obs_shape)
+        inds = rows * self.n_envs + envs
+        if out is None:
+            return np.take(flat, inds, axis=0).reshape(len(rows), *self.obs_shape)
+        if not out.flags.c_contiguous:
+            raise ValueError("out must be C-contiguous (its reshape must be a view)")
+        # mode="clip" writes into out directly ("raise" buffers a copy); the rows are in range by construction
+        np.take(flat, inds, axis=0, out=out.reshape(*rows.shape, *self.frame_shape), mode="clip")
+        return out
 
 
 class PrioritizedReplayBufferSamples(NamedTuple):
@@ -432,7 +539,7 @@ class PrioritizedFrameStackNStepReplayBuffer(FrameStackNStepReplayBuffer):
         samples = self._get_samples(batch_inds, env=env, env_indices=env_indices)
         return PrioritizedReplayBufferSamples(
             *samples,
-            weights=self.to_torch((weights / weights.max()).astype(np.float32)[:, None]),
+            weights=self._to_device("weights", (weights / weights.max()).astype(np.float32)[:, None]),
             indices=batch_inds,
             env_indices=env_indices,
         )

@@ -15,7 +15,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_alix import buffers as buffers_module
-from sb3_alix.buffers import FrameStackNStepReplayBuffer
+from sb3_alix.buffers import FrameStackNStepReplayBuffer, PinnedStaging
 
 ACTIONS = gym.spaces.Box(-1, 1, (2,), np.float32)
 FIELDS = ("observations", "actions", "next_observations", "dones", "rewards")
@@ -500,6 +500,65 @@ def test_pickle_round_trip_identical_samples():
     assert_same_samples(a, b, FIELDS + ("discounts",))
 
 
+def test_cpu_batches_share_the_sampled_arrays():
+    """On the CPU no staging: each batch entry is the sampled numpy array itself (SB3's ``to_torch(copy=False)``)."""
+    ours, _ = fill_with_sb3(3, n_adds=25)
+    assert ours.staging is None
+    returns = np.arange(6, dtype=np.float32).reshape(3, 2)
+    tensor = ours._to_device("rewards", returns)
+    assert (
+        tensor.device.type == "cpu" and not tensor.is_pinned() and np.shares_memory(tensor.numpy(), returns)
+    )
+
+
+def test_stacks_gathered_into_a_given_array():
+    """The gather the CUDA path writes into pinned memory, against a loop over the frames."""
+    ours, _ = fill_with_sb3(3, n_adds=97)
+    rng = np.random.default_rng(0)
+    rows = rng.integers(0, len(ours.frames), (16, 3))
+    envs = rng.integers(0, 3, (16, 1))
+    naive = np.stack(
+        [np.concatenate([ours.frames[r, e] for r in row]) for row, (e,) in zip(rows, envs, strict=True)]
+    )
+    out = np.empty((16, *ours.obs_shape), np.uint8)
+    assert ours._gather_stacks(rows, envs, out=out) is out
+    assert np.array_equal(out, naive) and np.array_equal(ours._gather_stacks(rows, envs), naive)
+    strided = np.empty((16, ours.obs_shape[0] * 2, *ours.obs_shape[1:]), np.uint8)[:, ::2]
+    with pytest.raises(ValueError, match="out must be C-contiguous"):
+        ours._gather_stacks(rows, envs, out=strided)
+
+
+def test_staging_follows_the_device_and_is_left_out_of_pickles():
+    """SB3's ``load_replay_buffer`` sets ``device`` on a loaded buffer: the staging follows it (no CUDA
+    call happens before a batch is staged)."""
+    ours, _ = fill_with_sb3(3)
+    ours.device = th.device("cuda")
+    staging = ours.staging
+    assert (
+        isinstance(staging, PinnedStaging) and staging.device == th.device("cuda") and ours.staging is staging
+    )
+    ours.device = th.device("cuda", 1)
+    assert ours.staging is not staging and ours.staging.device == th.device("cuda", 1)
+    copy = pickle.loads(pickle.dumps(ours))
+    assert copy.__dict__["_staging"] is None and copy.staging.device == th.device("cuda", 1)
+    del copy.__dict__["_staging"]  # as in a buffer pickled before the staging existed
+    assert copy.staging.device == th.device("cuda", 1)
+    ours.device = copy.device = th.device("cpu")
+    assert ours.staging is None and copy.staging is None
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(device="cpu"), "PinnedStaging needs a CUDA device, got device='cpu'"),
+        (dict(device="cuda", depth=0), "depth must be a positive int, got 0"),
+    ],
+)
+def test_staging_arguments_checked(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PinnedStaging(**kwargs)
+
+
 class StackedFrameEnv(gym.Env):
     """Random frames stacked ``k`` deep, the first frame repeated at reset; random terminations and a time limit."""
 
@@ -522,15 +581,6 @@ class StackedFrameEnv(gym.Env):
         self.stack = np.concatenate([self.stack[self.c :], self._frame()])
         terminated = bool(self.np_random.random() < 0.1)
         return self.stack.copy(), float(self.np_random.random()), terminated, self.t >= self.max_steps, {}
-
-
-@pytest.fixture
-def one_torch_thread():
-    """Tiny CNNs: one thread is fastest and immune to a busy machine's oversubscription."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
 
 
 def test_dqn_learns_saves_and_reloads_buffer(tmp_path, one_torch_thread):
