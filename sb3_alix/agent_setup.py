@@ -10,12 +10,14 @@ import warnings
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
 from sb3_alix.extractors import ALIXCnn
+from sb3_alix.fast_path import check_fast_path
 
 
 def bootstrapped_target(
@@ -30,20 +32,31 @@ def bootstrapped_target(
     return rewards + (1 - dones) * discounts * next_value
 
 
-def with_regularizer(
-    policy_kwargs: dict[str, Any] | None, regularizer: str | None, default: str
+def with_encoder_options(
+    policy_kwargs: dict[str, Any] | None,
+    default_regularizer: str,
+    regularizer: str | None = None,
+    precision: str = "float32",
+    channels_last: bool = False,
 ) -> dict[str, Any]:
-    """``policy_kwargs`` whose ``encoder_kwargs.regularizer`` is ``regularizer`` (else ``default``);
-    a different value already in ``encoder_kwargs`` is an error, not silently overridden.
+    """``policy_kwargs`` whose ``encoder_kwargs`` carry an algorithm's encoder arguments: ``regularizer``
+    (else ``encoder_kwargs``' own, else ``default_regularizer``) and the fast path (``precision``,
+    ``channels_last``: :mod:`sb3_alix.fast_path`; set only when not the default, so a float32 run's
+    kwargs are what they always were). A different value already in ``encoder_kwargs`` is an error,
+    not silently overridden.
     """
+    check_fast_path(precision, channels_last)
     policy_kwargs = dict(policy_kwargs or {})
     encoder_kwargs = dict(policy_kwargs.get("encoder_kwargs", {}))
-    if regularizer is not None and encoder_kwargs.get("regularizer", regularizer) != regularizer:
-        raise ValueError(
-            f"regularizer={regularizer!r} conflicts with policy_kwargs.encoder_kwargs.regularizer="
-            f"{encoder_kwargs['regularizer']!r}"
-        )
-    encoder_kwargs.setdefault("regularizer", regularizer or default)
+    given = {"regularizer": regularizer, "precision": precision, "channels_last": channels_last}
+    given = {k: v for k, v in given.items() if v not in (None, "float32", False)}
+    for key, value in given.items():
+        if encoder_kwargs.get(key, value) != value:
+            raise ValueError(
+                f"{key}={value!r} conflicts with policy_kwargs.encoder_kwargs.{key}={encoder_kwargs[key]!r}"
+            )
+    encoder_kwargs.update(given)
+    encoder_kwargs.setdefault("regularizer", default_regularizer)
     policy_kwargs["encoder_kwargs"] = encoder_kwargs
     return policy_kwargs
 
@@ -79,10 +92,22 @@ def frame_replay_warning_silenced(algo: OffPolicyAlgorithm) -> Iterator[None]:
         yield
 
 
-def record_alix(logger: Logger, encoder: ALIXCnn) -> None:
-    """Log ``alix/nd`` (mean ND since the last call) and ``alix/S`` (the radius now, pixels)."""
+def record_updates(logger: Logger, encoder: ALIXCnn, **per_update: list[th.Tensor]) -> None:
+    """Log ``train/<name>``, the mean of each list of per-update scalar tensors, with ``alix/nd`` (the
+    mean ND since the last call) and ``alix/S`` (the radius now, pixels), all read from the device in
+    one transfer: one host synchronisation per ``train()`` call, none per update.
+    """
     nd = encoder.nd_probe.pop_mean_nd()
+    shift = encoder.adaptive_shift
+    scalars = [t.detach().reshape(()) for values in per_update.values() for t in values]
+    scalars += [t.reshape(()) for t in (nd, None if shift is None else shift.S) if t is not None]
+    host = th.stack(scalars).tolist() if scalars else []
+    start = 0
+    for name, values in per_update.items():
+        logger.record(f"train/{name}", np.mean(host[start : start + len(values)]))
+        start += len(values)
     if nd is not None:
-        logger.record_mean("alix/nd", nd)
-    if encoder.adaptive_shift is not None:
-        logger.record("alix/S", encoder.adaptive_shift.S.item())
+        logger.record_mean("alix/nd", host[start])
+        start += 1
+    if shift is not None:
+        logger.record("alix/S", host[start])

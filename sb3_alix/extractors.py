@@ -21,6 +21,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from sb3_alix.fast_path import autocast, check_fast_path, memory_format
 from sb3_alix.layers import (
     ALIX,
     LIX,
@@ -72,6 +73,9 @@ class ALIXCnn(BaseFeaturesExtractor):
     :param adaptive_shift: share this ``S`` (an :class:`~sb3_alix.layers.AdaptiveShift`) instead of
         creating one, e.g. in a target network's copy of the encoder, so that both mix with the
         online ``S`` (``regularizer`` ``"alix"`` or ``"adaptive_shift"`` only).
+    :param precision: ``"float32"`` (default) or ``"bf16"``: the conv stack under a bfloat16 autocast,
+        float32 weights and features (see :mod:`sb3_alix.fast_path`).
+    :param channels_last: convolve in channels-last memory format (see :mod:`sb3_alix.fast_path`).
     """
 
     def __init__(
@@ -89,8 +93,11 @@ class ALIXCnn(BaseFeaturesExtractor):
         normalized_image: bool = False,
         alix_kwargs: dict | None = None,
         adaptive_shift: AdaptiveShift | None = None,
+        precision: str = "float32",
+        channels_last: bool = False,
     ) -> None:
         _check_image_space(observation_space, normalized_image)
+        check_fast_path(precision, channels_last)
         if arch not in ARCHITECTURES:
             raise ValueError(f"unknown arch {arch!r}; valid: {sorted(ARCHITECTURES)}")
         if regularizer not in REGULARIZERS:
@@ -151,6 +158,8 @@ class ALIXCnn(BaseFeaturesExtractor):
             else nn.Identity()
         )
         self.apply(orthogonal_init)
+        self.precision, self.channels_last = precision, channels_last
+        self.convs.to(memory_format=memory_format(channels_last))  # after the init: same draws
 
     @property
     def nd_probe(self) -> NDProbe:
@@ -161,17 +170,27 @@ class ALIXCnn(BaseFeaturesExtractor):
         """Observations -> the input of :attr:`convs`: ``uint8`` pixels (as replay buffers store them
         and as this package's agents pass them) are scaled, ``x / 255``; floats are taken as already
         in [0, 1] (SB3 policies divide before calling their features extractor); then ``- 0.5``.
+        Pixels are cast once, straight into the conv stack's dtype (bfloat16 with ``precision="bf16"``)
+        and memory format, and scaled in place.
         """
+        layout = memory_format(self.channels_last)
         if observations.dtype == th.uint8:
-            observations = observations.float() / 255.0
-        elif self.check_finite and not th.isfinite(observations).all():
+            dtype = th.bfloat16 if self.precision == "bf16" else th.float32
+            return observations.to(dtype=dtype, memory_format=layout).div_(255.0).sub_(0.5)
+        if self.check_finite and not th.isfinite(observations).all():
             bad = (~th.isfinite(observations)).flatten(1).any(1).nonzero().flatten().tolist()
             raise ValueError(f"non-finite values (NaN/Inf) in the observations of batch rows {bad[:10]}")
-        return observations - 0.5
+        return (observations - 0.5).contiguous(memory_format=layout)
 
     def feature_maps(self, observations: th.Tensor) -> th.Tensor:
-        """The final (regularised) conv map ``(B, 32, h, w)`` of observations (see :meth:`preprocess`)."""
-        return self.convs(self.preprocess(observations))
+        """The final (regularised) conv map ``(B, 32, h, w)`` of observations (see :meth:`preprocess`),
+        float32 in contiguous format whatever the fast path."""
+        inputs = self.preprocess(observations)
+        if self.precision == "float32" and not self.channels_last:
+            return self.convs(inputs)
+        with autocast(inputs.device, self.precision):
+            maps = self.convs(inputs)
+        return maps.to(dtype=th.float32, memory_format=th.contiguous_format)
 
     def project(self, feature_maps: th.Tensor) -> th.Tensor:
         """The encoder's output from its final conv map: the trunk on the flattened map (or the

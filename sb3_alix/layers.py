@@ -137,16 +137,28 @@ _SCRATCH: dict[tuple, th.Tensor] = {}
 
 def _scratch_like(z: th.Tensor, role: str) -> th.Tensor:
     """A reused buffer for an intermediate that never outlives one mixing call (one per role,
-    shape, dtype and device: a handful, the encoder's map shapes).
+    shape, dtype, memory format and device: a handful, the encoder's map shapes).
 
     Fresh multi-MB CPU allocations are page-faulted on first touch, which costs as much as a
     whole pass over the map; reusing the buffers removes that cost. They stay allocated (about
     55 MB per DrQ-v2 layer at batch 256) and are not meant for concurrent Python threads.
     """
-    key = (role, tuple(z.shape), z.dtype, z.device)
+    key = (role, tuple(z.shape), z.dtype, z.device, _dense_format(z))
     if key not in _SCRATCH:
-        _SCRATCH[key] = th.empty_like(z, memory_format=th.contiguous_format)
+        _SCRATCH[key] = th.empty_like(z, memory_format=_dense_format(z))
     return _SCRATCH[key]
+
+
+def _dense_format(z: th.Tensor) -> th.memory_format:
+    """Channels-last for a channels-last map, else contiguous (what the mixing writes)."""
+    if z.dim() == 4 and not z.is_contiguous() and z.is_contiguous(memory_format=th.channels_last):
+        return th.channels_last
+    return th.contiguous_format
+
+
+def _dense(z: th.Tensor) -> th.Tensor:
+    """``z`` itself if contiguous in either memory format, else a contiguous copy."""
+    return z.contiguous(memory_format=_dense_format(z))
 
 
 def _mix_2d(
@@ -167,11 +179,12 @@ class _SharedShiftMix(th.autograd.Function):
     def forward(ctx, z: th.Tensor, dx: float, dy: float) -> th.Tensor:  # type: ignore[override]
         fx, fy = math.floor(dx), math.floor(dy)
         ctx.args = (fx, dx - fx, fy, dy - fy)
+        z = _dense(z)
         return _mix_2d(z, *ctx.args, adjoint=False, out=th.empty_like(z), tmp=_scratch_like(z, "tmp"))
 
     @staticmethod
     def backward(ctx, grad: th.Tensor):  # type: ignore[override]
-        grad = grad.contiguous()
+        grad = _dense(grad)
         return (
             _mix_2d(grad, *ctx.args, adjoint=True, out=th.empty_like(grad), tmp=_scratch_like(grad, "tmp")),
             None,
@@ -195,11 +208,11 @@ class _PerSampleShiftMix(th.autograd.Function):
         order = th.argsort(key, stable=True)
         floors, fracs = floors[order], fracs[order]
         ctx.save_for_backward(order, floors, fracs)
-        return _PerSampleShiftMix._apply(z, order, floors, fracs, adjoint=False)
+        return _PerSampleShiftMix._apply(_dense(z), order, floors, fracs, adjoint=False)
 
     @staticmethod
     def backward(ctx, grad: th.Tensor):  # type: ignore[override]
-        return _PerSampleShiftMix._apply(grad.contiguous(), *ctx.saved_tensors, adjoint=True), None
+        return _PerSampleShiftMix._apply(_dense(grad), *ctx.saved_tensors, adjoint=True), None
 
     @staticmethod
     def _apply(
@@ -228,29 +241,44 @@ def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
     two ``lerp`` passes over offset views with a hand-written adjoint (:class:`_SharedShiftMix`);
     with a shift per sample, the same per group of samples sharing the shifts' integer parts
     (:class:`_PerSampleShiftMix`). Shifts as large as the map fall back to ``A_y @ z @ A_x^T`` with
-    the interpolation matrices of :func:`interpolation_matrices`. All forms are exact (tests
-    compare them); ``benchmarks/bench_layers.py`` times them against ``grid_sample``.
+    the interpolation matrices of :func:`interpolation_matrices`; on CUDA every shift takes that
+    form, which reads the shift on the device (no host synchronisation). All forms are exact (tests
+    compare them); ``benchmarks/bench_layers.py`` times them against ``grid_sample``. A bfloat16 or
+    channels-last map is mixed in its own dtype and memory format, with positions in float32.
 
     :param z: feature map ``(B, C, H, W)``.
     :param shift: ``(2,)`` = ``(dx, dy)`` in pixels shared by the batch, or ``(B, 2)`` per sample.
     """
     if z.dim() != 4:
         raise ValueError(f"lix_shift expects a (B, C, H, W) map, got shape {tuple(z.shape)}")
+    if shift.shape not in ((2,), (z.shape[0], 2)):
+        raise ValueError(f"shift must have shape (2,) or ({z.shape[0]}, 2), got {tuple(shift.shape)}")
+    if z.is_cuda:  # the matrix form reads the shift on the device: no host synchronisation
+        return _matrix_mix(z, shift)
     height, width = z.shape[-2:]
     if shift.shape == (2,):
         dx, dy = (float(v) for v in shift.tolist())
         if abs(dx) < width - 1 and abs(dy) < height - 1:
             return _SharedShiftMix.apply(z, dx, dy)
         shift = shift.expand(z.shape[0], 2)  # shifts as large as the map: the general form
-    if shift.shape == (z.shape[0], 2):
-        shift = shift.to(device=z.device, dtype=z.dtype)
-        limit = th.tensor([width - 1, height - 1], device=z.device, dtype=z.dtype)
-        if bool((shift.abs() < limit).all()):
-            return _PerSampleShiftMix.apply(z, shift)
-        a_y = interpolation_matrices(height, shift[:, 1]).unsqueeze(1)  # (B, 1, H, H)
-        a_x = interpolation_matrices(width, shift[:, 0]).unsqueeze(1)  # (B, 1, W, W)
-        return a_y @ z @ a_x.transpose(-1, -2)
-    raise ValueError(f"shift must have shape (2,) or ({z.shape[0]}, 2), got {tuple(shift.shape)}")
+    # shifts in (at least) float32 whatever the map's dtype: bfloat16 would round the positions
+    shift = shift.to(device=z.device, dtype=th.promote_types(z.dtype, th.float32))
+    limit = th.tensor([width - 1, height - 1], device=z.device, dtype=shift.dtype)
+    if bool((shift.abs() < limit).all()):
+        return _PerSampleShiftMix.apply(z, shift)
+    return _matrix_mix(z, shift)
+
+
+def _matrix_mix(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
+    """``A_y @ z @ A_x^T`` with the :func:`interpolation_matrices` of ``shift`` (``(2,)`` or ``(B, 2)``),
+    built in (at least) float32 and applied in ``z``'s dtype."""
+    height, width = z.shape[-2:]
+    shift = shift.to(device=z.device, dtype=th.promote_types(z.dtype, th.float32))
+    a_y = interpolation_matrices(height, shift[..., 1]).to(z.dtype)
+    a_x = interpolation_matrices(width, shift[..., 0]).to(z.dtype)
+    if shift.dim() == 2:
+        a_y, a_x = a_y.unsqueeze(1), a_x.unsqueeze(1)  # (B, 1, H, H), (B, 1, W, W)
+    return a_y @ z @ a_x.transpose(-1, -2)
 
 
 def sample_shifts(
@@ -365,6 +393,13 @@ def _batch_mean_float64(grad: th.Tensor) -> th.Tensor:
     return total / batch
 
 
+def _batch_mean_float32(grad: th.Tensor) -> th.Tensor:
+    """``grad.mean(0)``, accumulated and returned in float32 for a bfloat16 (or float16) gradient."""
+    if grad.dtype in (th.float32, th.float64):
+        return grad.mean(0)
+    return grad.mean(0, dtype=th.float32)
+
+
 def nd_score(
     grad: th.Tensor,
     form: str = "released",
@@ -397,7 +432,7 @@ def nd_score(
     if not batch_mean:
         g = grad.double()
     else:
-        g = _batch_mean_float64(grad) if float64_mean else grad.mean(0).double()
+        g = _batch_mean_float64(grad) if float64_mean else _batch_mean_float32(grad).double()
     noise, signal = _neighbour_energies(g)
     if form == "released":
         return th.log1p(noise / (signal + eps)).mean().float()
@@ -568,11 +603,12 @@ class NDProbe(nn.Module):
         if self.shift is not None and not _DUAL_UPDATES_PAUSED:
             self.shift.dual_step(nd)
 
-    def pop_mean_nd(self) -> float | None:
-        """Mean ND since the last call (``None`` if no backward happened), then reset."""
+    def pop_mean_nd(self) -> th.Tensor | None:
+        """Mean ND since the last call, a 0-d float32 tensor on the gradient's device (``None`` if no
+        backward happened), then reset. Reading it costs no host synchronisation."""
         if self._nd_count == 0:
             return None
-        mean = (self._nd_sum / self._nd_count).item()
+        mean = self._nd_sum / self._nd_count
         self._nd_sum, self._nd_count = None, 0
         return mean
 

@@ -23,9 +23,9 @@ from stable_baselines3.common.utils import LinearSchedule
 from sb3_alix.agent_setup import (
     bootstrapped_target,
     frame_replay_warning_silenced,
-    record_alix,
+    record_updates,
     use_frame_replay,
-    with_regularizer,
+    with_encoder_options,
 )
 from sb3_alix.buffers import PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
@@ -63,6 +63,9 @@ class DQNALIX(OffPolicyAlgorithm):
     :param regularizer: the encoder's regulariser (class default: ``"alix"``, preset ``"atari"``).
     :param lix_in_target: encode next observations (TD target) with the regulariser active, as the
         released DMC code does (``True``) or without it (``False``).
+    :param precision: ``"float32"`` (default) or ``"bf16"``: the encoders' conv stacks under a bfloat16
+        autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
+    :param channels_last: the encoders convolve in channels-last memory format.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
@@ -98,6 +101,8 @@ class DQNALIX(OffPolicyAlgorithm):
         exploration_final_eps: float = 0.01,
         regularizer: str | None = None,
         lix_in_target: bool = True,
+        precision: str = "float32",
+        channels_last: bool = False,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -112,7 +117,9 @@ class DQNALIX(OffPolicyAlgorithm):
             raise ValueError(f"target_update_interval must be a positive int, got {target_update_interval!r}")
         if not 0.0 <= per_beta0 <= 1.0:
             raise ValueError(f"per_beta0 must be in [0, 1], got {per_beta0}")
-        policy_kwargs = with_regularizer(policy_kwargs, regularizer, self.default_regularizer)
+        policy_kwargs = with_encoder_options(
+            policy_kwargs, self.default_regularizer, regularizer, precision, channels_last
+        )
         for key, value in (("dueling", dueling), ("noisy", noisy), ("distributional", distributional)):
             _merge_policy_kwarg(policy_kwargs, key, value)
         policy_kwargs["optimizer_kwargs"] = {"eps": adam_eps, **policy_kwargs.get("optimizer_kwargs", {})}
@@ -266,11 +273,10 @@ class DQNALIX(OffPolicyAlgorithm):
             self._n_updates += 1
             if self._n_updates % self.target_update_interval == 0:
                 self.q_net_target.load_state_dict(self.q_net.state_dict())
-            losses.append(loss.item())
+            losses.append(loss.detach())
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", np.mean(losses))
-        record_alix(self.logger, self.encoder)
+        record_updates(self.logger, self.encoder, loss=losses)
 
     def predict(
         self,

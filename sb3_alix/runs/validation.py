@@ -33,6 +33,7 @@ from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 
 from sb3_alix.envs.registration import action_space_type
 from sb3_alix.extractors import ARCHITECTURES, REGULARIZERS, ALIXCnn
+from sb3_alix.fast_path import PRECISIONS
 from sb3_alix.layers import PRESETS
 from sb3_alix.schedules import parse_schedule
 from sb3_alix.zoo import ALGORITHMS, ZOO_EVALUATED, ZOO_KEYS
@@ -110,6 +111,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "regularizer": REGULARIZERS,
     "arch": tuple(ARCHITECTURES),
     "preset": tuple(PRESETS),
+    "precision": PRECISIONS,
 }
 # schedules given as strings, checked by their parser
 SCHEDULES: dict[str, Callable[[Any], Any]] = {"std_schedule": parse_schedule}

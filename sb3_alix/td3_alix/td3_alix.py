@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
@@ -23,9 +22,9 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_alix.agent_setup import (
     bootstrapped_target,
     frame_replay_warning_silenced,
-    record_alix,
+    record_updates,
     use_frame_replay,
-    with_regularizer,
+    with_encoder_options,
 )
 from sb3_alix.layers import regularization
 from sb3_alix.schedules import parse_schedule
@@ -58,6 +57,9 @@ class TD3ALIX(OffPolicyAlgorithm):
     :param nd_log_every: without an adaptive ``S`` (``td3_lix``, ``drqv2``, ``td3_noaug``) ND is only
         logged: measure it on every ``nd_log_every``-th update (10; ``alix/nd`` is their mean).
         With ``S`` (``td3_alix``, ``drqv2_adaptive``) every update measures it to step ``S``.
+    :param precision: ``"float32"`` (default) or ``"bf16"``: the encoder's conv stack under a bfloat16
+        autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
+    :param channels_last: the encoder convolves in channels-last memory format.
 
     The replay buffer (default :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer`) gets
     ``tail_windows`` from the A-LIX preset unless ``replay_buffer_kwargs`` sets it: ``False`` for
@@ -89,6 +91,8 @@ class TD3ALIX(OffPolicyAlgorithm):
         regularizer: str | None = None,
         lix_in_target: bool = True,
         nd_log_every: int = 10,
+        precision: str = "float32",
+        channels_last: bool = False,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -101,7 +105,9 @@ class TD3ALIX(OffPolicyAlgorithm):
     ) -> None:
         if not (isinstance(nd_log_every, int) and nd_log_every >= 1):
             raise ValueError(f"nd_log_every must be a positive int, got {nd_log_every!r}")
-        policy_kwargs = with_regularizer(policy_kwargs, regularizer, self.default_regularizer)
+        policy_kwargs = with_encoder_options(
+            policy_kwargs, self.default_regularizer, regularizer, precision, channels_last
+        )
         super().__init__(
             policy,
             env,
@@ -196,7 +202,7 @@ class TD3ALIX(OffPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         std = self._std_at(self.num_timesteps)
-        critic_losses, actor_losses, q_values = [], [], []
+        critic_losses, actor_losses, q_means = [], [], []
         target_regularization = None if self.lix_in_target else False
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -220,16 +226,15 @@ class TD3ALIX(OffPolicyAlgorithm):
             self.actor.optimizer.step()
 
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-            critic_losses.append(critic_loss.item())
-            actor_losses.append(actor_loss.item())
-            q_values.append(q_heads[0].mean().item())
+            critic_losses.append(critic_loss.detach())
+            actor_losses.append(actor_loss.detach())
+            q_means.append(q_heads[0].detach().mean())
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
-        self.logger.record("train/actor_loss", np.mean(actor_losses))
-        self.logger.record("train/q_mean", np.mean(q_values))
         self.logger.record("train/actor_std", std)
-        record_alix(self.logger, self.encoder)
+        record_updates(
+            self.logger, self.encoder, critic_loss=critic_losses, actor_loss=actor_losses, q_mean=q_means
+        )
 
     def learn(
         self,
