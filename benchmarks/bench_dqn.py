@@ -1,12 +1,13 @@
-"""End-to-end agent steps/s and ms per update: DQNALIX vs DER vs stock SB3 DQN("CnnPolicy") on Pong.
+"""End-to-end agent steps/s and ms per update: DQNALIX (float32 and fast path) vs DER vs SB3 DQN on Pong.
 
     python benchmarks/bench_dqn.py [--steps 300] [--repeats 3] [--device auto] [--threads N]
 
-All three learn ``atari100k-pong`` (4x84x84 uint8) with table 7's schedule shortened: ``learning_starts``
+All four learn ``atari100k-pong`` (4x84x84 uint8) with table 7's schedule shortened: ``learning_starts``
 steps of random play, then ``--steps`` agent steps with 2 updates each (batch 32). Runs are
 interleaved round-robin so machine noise hits all alike. Steps/s counts the learning phase only (env +
 acting + updates); ms/update is the median over all updates of each agent. Also prints replay bytes
-per transition against one 84x84 grayscale frame (7056 bytes).
+per transition against one 84x84 grayscale frame (7056 bytes). ``dqn_alix fast`` is DQNALIX with
+``precision="bf16"`` and ``channels_last=True``.
 """
 
 from __future__ import annotations
@@ -19,27 +20,12 @@ import gymnasium as gym
 import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.logger import configure
+from timing import TimedTrain
 
 import sb3_alix.envs  # noqa: F401
 from sb3_alix.dqn_alix import DER, DQNALIX
 
 FRAME_BYTES = 84 * 84
-
-
-class _TimedTrain:
-    """Wraps ``model.train`` to record ms per update."""
-
-    def __init__(self, model) -> None:
-        self.model, self.train, self.ms = model, model.train, []
-
-    def __call__(self, gradient_steps: int, batch_size: int) -> None:
-        if self.model.device.type == "cuda":
-            th.cuda.synchronize()
-        start = time.perf_counter()
-        self.train(gradient_steps, batch_size)
-        if self.model.device.type == "cuda":
-            th.cuda.synchronize()
-        self.ms.append((time.perf_counter() - start) * 1000 / gradient_steps)
 
 
 def build(name: str, buffer_size: int, learning_starts: int, device: str):
@@ -49,6 +35,8 @@ def build(name: str, buffer_size: int, learning_starts: int, device: str):
     )
     if name == "sb3_dqn":
         model = DQN("CnnPolicy", env, train_freq=1, gradient_steps=2, target_update_interval=1, **common)
+    elif name == "dqn_alix fast":
+        model = DQNALIX("CnnPolicy", env, precision="bf16", channels_last=True, **common)
     else:
         model = {"dqn_alix": DQNALIX, "der": DER}[name]("CnnPolicy", env, **common)
     model.set_logger(configure(None, []))
@@ -65,14 +53,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.threads is not None:
         th.set_num_threads(args.threads)
-    names = ("dqn_alix", "der", "sb3_dqn")
+    names = ("dqn_alix", "dqn_alix fast", "der", "sb3_dqn")
     buffer_size = args.learning_starts + args.steps * (args.repeats + 1) + 10
     models = {n: build(n, buffer_size, args.learning_starts, args.device) for n in names}
     timers = {}
     for name, model in models.items():
         model.learn(args.learning_starts + 1)  # random warm-up fills the buffer
-        timers[name] = _TimedTrain(model)
-        model.train = timers[name]
+        timers[name] = model.train = TimedTrain(model, sync=True)
     rates: dict[str, list[float]] = {n: [] for n in names}
     for _ in range(args.repeats):
         for name, model in models.items():
@@ -84,7 +71,7 @@ def main() -> None:
     print(
         f"atari100k-pong, batch 32, 2 updates per agent step, device {device}, torch threads {th.get_num_threads()}"
     )
-    print(f"{'agent':<10} {'agent steps/s':>14} {'ms/update':>10} {'replay B/transition':>20} {'/ frame':>8}")
+    print(f"{'agent':<14} {'agent steps/s':>14} {'ms/update':>10} {'replay B/transition':>20} {'/ frame':>8}")
     for name, model in models.items():
         replay = model.replay_buffer
         per_transition = (
@@ -94,7 +81,7 @@ def main() -> None:
             / replay.buffer_size
         )
         print(
-            f"{name:<10} {statistics.median(rates[name]):>14.1f} {statistics.median(timers[name].ms):>10.1f} "
+            f"{name:<14} {statistics.median(rates[name]):>14.1f} {1000 * statistics.median(timers[name].seconds):>10.1f} "
             f"{per_transition:>20.0f} {per_transition / FRAME_BYTES:>8.2f}"
         )
 

@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 import torch.nn.functional as F
-from timing import print_ratio_table
+from timing import machine, print_ratio_table, synced
 
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.layers import LIX, nd_score, sample_shifts
@@ -79,17 +78,6 @@ def released_style_nd(grad: th.Tensor, eps: float = 1e-20) -> th.Tensor:
     signal = (patches.pow(2).sum(2) - mean.pow(2)) / 8
     noise = (patches - mean.unsqueeze(2)).pow(2).sum(2) / 8
     return th.log1p(noise / (signal + eps)).mean()
-
-
-def synced(device: str, fn, *args) -> float:
-    """Seconds of ``fn(*args)``, the device's queue drained before and after."""
-    if device == "cuda":
-        th.cuda.synchronize()
-    start = time.perf_counter()
-    fn(*args)
-    if device == "cuda":
-        th.cuda.synchronize()
-    return time.perf_counter() - start
 
 
 def measure(device: str, calls: dict, repeats: int) -> dict[str, list[float]]:
@@ -153,10 +141,7 @@ def main() -> None:
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     args = parser.parse_args()
     th.manual_seed(0)
-    device_name = (
-        th.cuda.get_device_name() if args.device == "cuda" else f"CPU, {th.get_num_threads()} threads"
-    )
-    print(f"torch {th.__version__}, {device_name}")
+    print(machine(args.device))
     for part in args.part:
         PARTS[part](args.batch, args.repeats, args.device)
         print()
