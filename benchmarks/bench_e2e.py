@@ -11,12 +11,12 @@ frames: agent steps times the env's action repeat (2).
 Only learning is timed. ``td3_alix float32`` first takes ``--learning-starts`` uniform random steps
 (2000, the paper's 4000 seed frames), untimed; the other agents get a copy of that replay
 (``save_replay_buffer`` / ``load_replay_buffer``) and ``learning_starts=0``, so the random phase runs
-once instead of four times (their exploration std then starts from step 0 of its schedule, not
-2000: a 0.4% larger std, the same cost). The replay's capacity is what the run stores (the
-paper's 1M would only change which addresses a sample reads; it would need 21 GB per agent). Each
-agent then learns one untimed update (allocations, first-call costs), then ``--repeats`` chunks of
-``--updates / --repeats`` updates (2 agent steps each), interleaved round-robin so machine noise hits
-all alike.
+once instead of four times (their exploration std then follows its schedule from step 0, not
+from ``--learning-starts``: at 2000, a 0.4% larger std, at the same cost). The replay's capacity is
+what the run stores (the paper's 1M would only change which addresses a sample reads; it would need
+21 GB per agent). Each agent then learns one untimed update (allocations, first-call costs), then
+``--repeats`` chunks of ``--updates / --repeats`` updates (2 agent steps each), interleaved
+round-robin so machine noise hits all alike. ``--hidden-dim`` other than 1024 is for smoke tests.
 
 Prints per agent: frames/s (total frames over total seconds of its chunks), the ratio to
 ``td3_alix float32``, and the milliseconds per update spent in ``train()`` (host time: no device
