@@ -30,6 +30,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
 
 from sb3_alix.checkpoints import ResumableCheckpointCallback, restore_checkpoint
+from sb3_alix.fast_path import retain_freed_memory
 from sb3_alix.runs import layout
 from sb3_alix.runs.interrupts import Interrupts
 from sb3_alix.runs.options import RunPlan
@@ -216,6 +217,7 @@ def run(
     set_random_seed(args.seed)
     if args.num_threads > 0:
         th.set_num_threads(args.num_threads)
+    retain_freed_memory()  # freed activations reused, not page-faulted afresh: same results, faster
     print("=" * 10, args.env, "=" * 10)
     print(f"Seed: {args.seed}")
     tracking = _start_wandb(plan) if args.track else None

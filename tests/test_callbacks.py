@@ -287,17 +287,8 @@ def _projected(probs, rewards, dones, discounts, z):
     return out
 
 
-@pytest.fixture
-def one_thread():
-    """Small convs on shared, oversubscribed CPUs run many times faster with one thread."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 @pytest.mark.parametrize("cls", [DQNALIX, DER])
-def test_dqn_alix_and_der_scalars_by_hand(cls, one_thread):
+def test_dqn_alix_and_der_scalars_by_hand(cls, one_torch_thread):
     th.manual_seed(0)
     env = gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4, random_goal=False)
     # the target net lags (60 updates, copied every 7th), so a target from the online net shows

@@ -325,13 +325,7 @@ BUILT += [(algo, "dmc-cheetah-run") for algo in DMC_KEYS[1:]]
 BUILT += [(algo, "atari100k-pong") for algo in ATARI_KEYS]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Orthogonal init of the 1024-wide layers is ~10x slower with 2 threads on a busy 2-core CPU."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 @pytest.mark.parametrize(("algo", "env_id"), BUILT)

@@ -24,13 +24,7 @@ from sb3_alix.layers import ALIX
 SMALL = dict(buffer_size=1000, learning_starts=50, batch_size=8)
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Small convs on shared, oversubscribed CPUs run many times slower with several threads."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def fixture_env() -> gym.Env:

@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch as th
 
 sys.path.insert(0, str(Path(__file__).parent / "golden"))
 import record  # noqa: E402
@@ -23,12 +22,7 @@ def same(result: dict, golden: dict) -> bool:
     return json.dumps(result, sort_keys=True) == json.dumps(golden, sort_keys=True)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 @pytest.mark.parametrize("name", sorted(record.CASES))
