@@ -1,12 +1,13 @@
 """Forward+backward cost of the DrQ-v2 encoder with each regulariser, of ND and of the Q heads.
 
     python benchmarks/bench_layers.py [--batch 256] [--repeats 5] [--part encoder nd critic] [--device cpu]
+                                     [--no-retain]
 
 Prints ms per call and the ratio to a baseline row, one table per part; variants are interleaved
 round-robin so machine noise hits all of them alike.
 
-* ``encoder``: the conv stack (batch 256, 9x84x84 input) with each regulariser. Targets (issue 2):
-  per-batch A-LIX <= 1.3x plain, per-sample <= 1.5x, both faster than the ``grid_sample`` form of
+* ``encoder``: the conv stack (batch 256, 9x84x84 input) with each regulariser. Targets:
+  per-batch A-LIX <= 1.15x plain (<= 1.3x before the fast-path work), per-sample <= 1.5x, both faster than the ``grid_sample`` form of
   the same mixing (the authors' implementation style).
 * ``nd``: ND of a ``(256, 32, 35, 35)`` gradient in the released code's style (float32 batch mean,
   3x3 patches by a convolution with one-hot kernels, float32 maths), as :class:`~sb3_alix.layers.NDProbe`
@@ -26,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 import torch.nn.functional as F
-from timing import machine, print_ratio_table, synced
+from timing import allocator_setting, machine, print_ratio_table, synced
 
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.layers import LIX, nd_score, sample_shifts
@@ -139,9 +140,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--part", nargs="+", choices=sorted(PARTS), default=list(PARTS))
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--no-retain", action="store_true", help="keep glibc's default allocator setting")
     args = parser.parse_args()
+    allocator = allocator_setting(retain=not args.no_retain)
     th.manual_seed(0)
-    print(machine(args.device))
+    print(f"{machine(args.device)}; {allocator}")
     for part in args.part:
         PARTS[part](args.batch, args.repeats, args.device)
         print()

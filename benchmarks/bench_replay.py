@@ -8,7 +8,7 @@ random 100-1000 steps, terminated), then prints replay bytes per transition (all
 the capacity) as a multiple of one frame, microseconds per ``add`` and milliseconds per ``sample(batch)``
 (median; obs and next_obs of the batch). SB3's ``optimize_memory_usage=True`` variant requires
 ``handle_timeout_termination=False``, so it cannot bootstrap time-limit truncations.
-Target (issue 3): ours <= 1.05x one frame per transition; SB3's default stores 2k frames (6x for DMC).
+Target: ours <= 1.05x one frame per transition; SB3's default stores 2k frames (6x for DMC).
 """
 
 from __future__ import annotations

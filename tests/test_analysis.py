@@ -275,7 +275,7 @@ def test_reduced_non_augmented_critic_fits_its_own_targets_most(reduced_late_pea
 
 # Fails at the reduced scale, and is left failing on purpose: the paper's direction is not
 # reproduced on CPU-sized runs, on the training batch or on held-out episodes (docs/analysis.md,
-# "Pearson(Q, MC return)"); issue 4 waits on the paper-scale test below, which needs a GPU.
+# "Pearson(Q, MC return)"); the paper-scale test below, which needs a GPU, is the real check.
 @pytest.mark.science
 def test_reduced_non_augmented_critic_fits_the_returns_least(reduced_late_pearsons):
     """Paper section 3.2, Figure 3 (right): without augmentation Pearson(Q, MC return) is lowest."""

@@ -14,8 +14,9 @@
   algorithm constructors a 64-transition buffer, 16 seed steps and batch 8, evaluations one episode.
   Commands that cannot run inside this suite are checked without running: ``make`` targets with
   ``make -n`` (``make test`` is this suite), ``pytest`` with ``--collect-only``, ``pip install`` with
-  ``--dry-run``, TensorBoard with ``--inspect`` (it would serve forever). Without CUDA, ``--device cuda``
-  becomes ``cpu`` and ``--gpus-per-run`` is dropped.
+  ``--dry-run``, TensorBoard with ``--inspect`` (it would serve forever). Benchmark scripts get tiny sizes
+  (:data:`BENCHMARKS_TINY`). Without CUDA, ``--device cuda`` becomes ``cpu``, ``--gpus-per-run`` is dropped
+  and ``benchmarks/gpu_check.sh`` is checked with ``bash -n``.
 * Slow (``@pytest.mark.slow``): a shell block that trains (train.py, sweeps, the offline experiment,
   benchmarks), or follows one on its page; a Python block that trains or evaluates (``.learn(``,
   ``evaluate_policy(``). Even at these budgets each takes 20 s to minutes on a 2-core CPU.
@@ -123,6 +124,18 @@ def _tiny_train_args(tokens: list[str]) -> list[str]:
     return [*tokens[:start], *kept, *(f"{k}:{v}" for k, v in PARAMS_TINY.items()), *tokens[end:]]
 
 
+# the benchmarks' own flags for a run of seconds (later flags win over a block's own)
+BENCHMARKS_TINY = {
+    "bench_layers": "--batch 8 --repeats 1",
+    "bench_td3": "--batch 8 --repeats 1 --hidden-dim 32",
+    "bench_e2e": "--updates 2 --repeats 1 --learning-starts 16 --batch 8 --hidden-dim 32",
+    "profile_update": "--batch 8 --updates 1 --hidden-dim 32 --env-steps 2",
+    "bench_dqn": "--steps 4 --repeats 1 --learning-starts 8",
+    "bench_envs": "--steps 4 --rounds 1",
+    "bench_replay": "--size 500 --batch 8 --repeats 1",
+}
+
+
 def shell_command(line: str) -> str:
     """One logical shell line (continuations joined) with the budget rewrites of the module docstring."""
     if not line.strip() or line.lstrip().startswith("#"):
@@ -153,6 +166,10 @@ def shell_command(line: str) -> str:
         tokens = [*tokens, *OFFLINE_TINY.split()]
     elif re.search(r"sb3_alix\.(record_video|enjoy)", text):
         tokens = _set_option(tokens, "-n", "8")
+    elif "gpu_check.sh" in text and not torch.cuda.is_available():
+        tokens = ["bash", "-n", *tokens[1:]]  # it needs a GPU: its syntax only
+    elif match := re.search(r"benchmarks/(\w+)\.py", text):
+        tokens = [*tokens, *BENCHMARKS_TINY[match.group(1)].split()]
     if not torch.cuda.is_available():
         tokens = ["cpu" if t == "cuda" and tokens[i - 1] == "--device" else t for i, t in enumerate(tokens)]
         if "--gpus-per-run" in tokens:

@@ -60,6 +60,8 @@ CASES = [
     (["-params", "train_freq:(2,'epoch')"], "train_freq = (2, 'epoch') (from -params): must be an int >= 1 or"),
     (["-params", "lix_in_target:1"], "lix_in_target = 1 (from -params): must be a bool (True/False)"),
     (["-params", "regularizer:'alx'"], "regularizer = 'alx' (from -params): must be one of 'alix', 'lix'"),
+    (["-params", "precision:'fp16'"], "precision = 'fp16' (from -params): must be one of 'float32', 'bf16'"),
+    (["-params", "channels_last:'yes'"], "channels_last = 'yes' (from -params): must be a bool (True/False)"),
     (["-params", "learning_rate:'fast'"], "learning_rate = 'fast' (from -params): must be a number or a schedule (callable) (numbers > 0), or rl-zoo3's"),
     (["-params", "std_schedule:'linear(1,2)'"], "schedule 'linear(1,2)'"),
     (["-params", "policy_kwargs:dict(hidden_dim=0)"], "policy_kwargs.hidden_dim = 0 (from -params): must be >= 1"),
