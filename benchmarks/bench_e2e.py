@@ -34,7 +34,7 @@ from pathlib import Path
 
 import gymnasium as gym
 from stable_baselines3.common.logger import configure
-from timing import TimedTrain, allocator_setting, machine, print_targets
+from timing import TimedTrain, allocator_setting, check_positive, machine, print_targets
 
 import sb3_alix.envs  # noqa: F401
 from sb3_alix.td3_alix import TD3ALIX, TD3NoAug
@@ -60,9 +60,7 @@ def arguments(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--no-retain", action="store_true", help="keep glibc's default allocator setting")
     args = parser.parse_args(argv)
-    for flag in ("updates", "repeats", "learning_starts", "batch", "hidden_dim"):
-        if getattr(args, flag) < 1:
-            parser.error(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
+    check_positive(parser, args, "updates", "repeats", "learning_starts", "batch", "hidden_dim")
     if args.updates % args.repeats:
         parser.error(f"--updates ({args.updates}) must be a multiple of --repeats ({args.repeats})")
     return args

@@ -37,7 +37,7 @@ import torch as th
 import torch.nn.functional as F
 from stable_baselines3 import TD3
 from stable_baselines3.common.logger import configure
-from timing import allocator_setting, machine, print_ratio_table, print_targets, synced
+from timing import allocator_setting, check_positive, machine, print_ratio_table, print_targets, synced
 from torch import nn
 
 import sb3_alix.envs  # noqa: F401
@@ -247,9 +247,7 @@ def arguments(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--no-retain", action="store_true", help="keep glibc's default allocator setting")
     args = parser.parse_args(argv)
-    for flag in ("batch", "repeats", "hidden_dim"):
-        if getattr(args, flag) < 1:
-            parser.error(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
+    check_positive(parser, args, "batch", "repeats", "hidden_dim")
     return args
 
 

@@ -38,7 +38,7 @@ import numpy as np
 import torch as th
 from bench_td3 import FILLED, fill
 from stable_baselines3.common.logger import configure
-from timing import allocator_setting, machine
+from timing import allocator_setting, check_positive, machine
 from torch import nn
 from torch.profiler import ProfilerActivity, profile, record_function
 
@@ -180,9 +180,7 @@ def arguments(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--env-steps", type=int, default=50, help="agent steps timed")
     parser.add_argument("--no-retain", action="store_true", help="keep glibc's default allocator setting")
     args = parser.parse_args(argv)
-    for flag in ("batch", "updates", "hidden_dim", "env_steps"):
-        if getattr(args, flag) < 1:
-            parser.error(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
+    check_positive(parser, args, "batch", "updates", "hidden_dim", "env_steps")
     return args
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import platform
 import statistics
 import time
@@ -80,3 +81,10 @@ class TimedTrain:
 
     def __call__(self, gradient_steps: int, batch_size: int) -> None:
         self.seconds.append(synced(self.device, self.train, gradient_steps, batch_size) / gradient_steps)
+
+
+def check_positive(parser: argparse.ArgumentParser, args: argparse.Namespace, *flags: str) -> None:
+    """``parser.error`` (one line, exit 2) for the first of ``flags`` (``dest`` names) below 1."""
+    for flag in flags:
+        if getattr(args, flag) < 1:
+            parser.error(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")

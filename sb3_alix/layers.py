@@ -422,7 +422,7 @@ def nd_score(
     :param float64_mean: accumulate the batch mean in float64 (``True``: exact for float32 input,
         for measurements; the ``"paper"`` form divides by small centres and shows float32 rounding)
         or in the map's own dtype (``False``: one fused pass, the released code's op; what
-        :class:`NDProbe` uses on every update). A float32 mean overflows, and ND is NaN, only for
+        :class:`NDProbe` uses on every update; a bfloat16 map is averaged in float32). A float32 mean overflows, and ND is NaN, only for
         entries above ``3e38 / B``.
     :return: a float32 scalar tensor, finite for all-zero input and (``float64_mean``) every finite map.
     """

@@ -216,9 +216,13 @@ def test_paper_human_normalized_scores():
         human_normalized("pacman", 1.0)
 
 
-def test_learns_the_fixture_task():
+@pytest.mark.parametrize(
+    "fast_path", [{}, dict(precision="bf16", channels_last=True)], ids=["float32", "bf16"]
+)
+def test_learns_the_fixture_task(fast_path):
     """pixel-reach-discrete, fixed goal, 4 stacked grayscale frames: uniform random actions score
-    10.5 +- 7.5 and the scripted policy 41.6 per 50-step episode; 3000 steps (2500 updates) get > 25."""
+    10.5 +- 7.5 and the scripted policy 41.6 per 50-step episode; 3000 steps (2500 updates) get > 25,
+    in float32 and with the fast path."""
     model = fixture_model(
         gamma=0.9,  # returns up to 10: inside C51's [-10, 10] support
         learning_rate=3e-4,
@@ -226,6 +230,7 @@ def test_learns_the_fixture_task():
         learning_starts=500,
         batch_size=32,
         gradient_steps=1,
+        **fast_path,
     )
     model.learn(3000)
     mean_return, _ = evaluate_policy(model, fixture_env(), n_eval_episodes=5, deterministic=True, warn=False)

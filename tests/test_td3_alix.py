@@ -203,22 +203,32 @@ def test_bad_configurations_fail_clearly():
         TD3ALIX("CnnPolicy", gym.make("Pendulum-v1"), **SMALL)
 
 
-def test_td3_alix_learns_the_fixture_task():
+@pytest.mark.parametrize(
+    "fast_path", [{}, dict(precision="bf16", channels_last=True)], ids=["float32", "bf16"]
+)
+def test_td3_alix_learns_the_fixture_task(fast_path, one_torch_thread):
     """pixel-reach with the goal at the centre: uniform random actions score 12.9 +- 4.6 and the
-    scripted greedy policy 48.7 +- 0.6 (of 50). A-LIX must clearly beat random within 3000 steps."""
+    scripted greedy policy 48.7 +- 0.6 (of 50). A-LIX must clearly beat random within 3000 steps,
+    in float32 and with the fast path: the mean over two seeds above 25. One seed is not enough:
+    single runs scored 25.4-35.8 in float32 and 20.3-36.1 with the fast path (seeds 0-3)."""
     env_kwargs = dict(random_goal=False)
-    model = TD3ALIX(
-        "CnnPolicy",
-        gym.make("pixel-reach", **env_kwargs),
-        seed=0,
-        buffer_size=10_000,
-        learning_starts=500,
-        batch_size=32,
-        train_freq=1,
-        learning_rate=3e-4,
-        std_schedule="linear(1.0,0.1,3000)",
-        policy_kwargs=dict(hidden_dim=128),
-    )
-    model.learn(3000)
-    mean, _ = evaluate_policy(model, gym.make("pixel-reach", **env_kwargs), n_eval_episodes=10, warn=False)
-    assert mean > 25.0, f"TD3ALIX scored {mean:.1f} after 3000 steps (random 12.9, scripted 48.7)"
+    scores = []
+    for seed in (0, 1):
+        model = TD3ALIX(
+            "CnnPolicy",
+            gym.make("pixel-reach", **env_kwargs),
+            seed=seed,
+            buffer_size=10_000,
+            learning_starts=500,
+            batch_size=32,
+            train_freq=1,
+            learning_rate=3e-4,
+            std_schedule="linear(1.0,0.1,3000)",
+            policy_kwargs=dict(hidden_dim=128),
+            **fast_path,
+        )
+        model.learn(3000)
+        eval_env = gym.make("pixel-reach", **env_kwargs)
+        eval_env.reset(seed=100 + seed)  # the evaluation's start positions, fixed
+        scores.append(evaluate_policy(model, eval_env, n_eval_episodes=10, warn=False)[0])
+    assert np.mean(scores) > 25.0, f"TD3ALIX scored {scores} after 3000 steps (random 12.9, scripted 48.7)"
