@@ -86,7 +86,7 @@ class CriticProbe:
         if self.measurement.encoder_stats:
             encoder = agent.encoder
             nd_train = None if encoder is None else encoder.nd_probe.pop_mean_nd()  # since the last call
-            out["nd_train"] = math.nan if nd_train is None else nd_train
+            out["nd_train"] = math.nan if nd_train is None else nd_train.item()
             shift = None if encoder is None else encoder.adaptive_shift
             out["alix_S"] = math.nan if shift is None else shift.S.item()
         return out
