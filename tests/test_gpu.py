@@ -38,9 +38,9 @@ def full_float32():
     th.backends.cuda.matmul.allow_tf32, th.backends.cudnn.allow_tf32 = saved
 
 
-def td3_no_aug(device, **kwargs):
-    # exploration std 0: the target action's noise (drawn from each device's own stream) is zero
-    return TD3NoAug(
+def small_td3(device, cls=TD3NoAug, **kwargs):
+    """A TD3ALIX-family agent on pixel-reach with a small replay, updating from step 100."""
+    return cls(
         "CnnPolicy",
         gym.make("pixel-reach"),
         seed=0,
@@ -48,9 +48,13 @@ def td3_no_aug(device, **kwargs):
         buffer_size=500,
         learning_starts=100,
         batch_size=BATCH,
-        std_schedule=0.0,
         **kwargs,
     )
+
+
+def td3_no_aug(device, **kwargs):
+    # exploration std 0: the target action's noise (drawn from each device's own stream) is zero
+    return small_td3(device, std_schedule=0.0, **kwargs)
 
 
 def dqn_no_aug(device, **kwargs):
@@ -280,17 +284,7 @@ def finite_update(model, losses):
 
 @pytest.mark.parametrize("fast", [{}, FAST], ids=["float32", "bf16"])
 def test_td3_alix_update_on_cuda(fast):
-    model = TD3ALIX(
-        "CnnPolicy",
-        gym.make("pixel-reach"),
-        seed=0,
-        device=CUDA,
-        buffer_size=500,
-        learning_starts=100,
-        batch_size=BATCH,
-        policy_kwargs=dict(hidden_dim=32),
-        **fast,
-    )
+    model = small_td3(CUDA, TD3ALIX, policy_kwargs=dict(hidden_dim=32), **fast)
     s_before = model.encoder.adaptive_shift.S.item()
     finite_update(model, ["train/critic_loss", "train/actor_loss", "train/q_mean"])
     s_after = model.encoder.adaptive_shift.S
