@@ -233,7 +233,9 @@ def test_learns_the_fixture_task(fast_path):
         **fast_path,
     )
     model.learn(3000)
-    mean_return, _ = evaluate_policy(model, fixture_env(), n_eval_episodes=5, deterministic=True, warn=False)
+    eval_env = fixture_env()
+    eval_env.reset(seed=100)  # fixed start positions: unseeded, 5 episodes of one model scored 24-31
+    mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True, warn=False)
     assert mean_return > 25, mean_return
 
 
