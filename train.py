@@ -19,7 +19,7 @@ SIGTERM writes a checkpoint at the current step, leaves the final model unwritte
 resume and exits with 130 / 143.
 
 ``--demo`` runs a reduced-scale job (2000 agent steps: 1000 of random actions, then 500 updates; the numbers
-it changes are printed) instead of the paper's budget: ``make train`` (seed 0) took 5.7 min on an idle
+it changes are printed) instead of the paper's budget: ``make train`` (seed 0) took 3.5 min on an idle
 2-core CPU.
 """
 
