@@ -54,8 +54,7 @@ def retain_freed_memory() -> bool:
 
     Raises the size above which glibc serves an allocation by ``mmap`` (default 128 KiB, growing to
     at most 32 MiB) to 2 GiB, so that a DrQ-v2 feature map (55 MB at batch 256) comes from the heap,
-    and stops glibc trimming the heap. The process keeps its peak
-    heap size until it exits. Returns ``False`` (doing nothing) where the C library is not glibc.
+    and stops glibc trimming the heap. The process keeps its peak heap size until it exits. Returns ``False`` (doing nothing) where the C library is not glibc.
     """
     name = ctypes.util.find_library("c")
     try:

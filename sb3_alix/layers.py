@@ -143,9 +143,10 @@ def _scratch_like(z: th.Tensor, role: str) -> th.Tensor:
     whole pass over the map; reusing the buffers removes that cost. They stay allocated (about
     55 MB per DrQ-v2 layer at batch 256) and are not meant for concurrent Python threads.
     """
-    key = (role, tuple(z.shape), z.dtype, z.device, _dense_format(z))
+    layout = _dense_format(z)
+    key = (role, tuple(z.shape), z.dtype, z.device, layout)
     if key not in _SCRATCH:
-        _SCRATCH[key] = th.empty_like(z, memory_format=_dense_format(z))
+        _SCRATCH[key] = th.empty_like(z, memory_format=layout)
     return _SCRATCH[key]
 
 
@@ -422,8 +423,8 @@ def nd_score(
     :param float64_mean: accumulate the batch mean in float64 (``True``: exact for float32 input,
         for measurements; the ``"paper"`` form divides by small centres and shows float32 rounding)
         or in the map's own dtype (``False``: one fused pass, the released code's op; what
-        :class:`NDProbe` uses on every update; a bfloat16 map is averaged in float32). A float32 mean overflows, and ND is NaN, only for
-        entries above ``3e38 / B``.
+        :class:`NDProbe` uses on every update; a bfloat16 map is averaged in float32). A float32
+        mean overflows, and ND is NaN, only for entries above ``3e38 / B``.
     :return: a float32 scalar tensor, finite for all-zero input and (``float64_mean``) every finite map.
     """
     if grad.dim() != 4:

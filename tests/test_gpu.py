@@ -57,8 +57,8 @@ def td3_no_aug(device, **kwargs):
     return small_td3(device, std_schedule=0.0, **kwargs)
 
 
-def dqn_no_aug(device, **kwargs):
-    # no noisy layers and no regulariser: the update draws nothing from torch's random streams
+def small_dqn(device, **kwargs):
+    """A DQNALIX on pixel-reach-discrete with a small replay, updating from step 100."""
     return DQNALIX(
         "CnnPolicy",
         gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4, random_goal=False),
@@ -67,10 +67,13 @@ def dqn_no_aug(device, **kwargs):
         buffer_size=500,
         learning_starts=100,
         batch_size=BATCH,
-        noisy=False,
-        regularizer="none",
         **kwargs,
     )
+
+
+def dqn_no_aug(device, **kwargs):
+    # no noisy layers and no regulariser: the update draws nothing from torch's random streams
+    return small_dqn(device, noisy=False, regularizer="none", **kwargs)
 
 
 def twins(make):
@@ -293,15 +296,5 @@ def test_td3_alix_update_on_cuda(fast):
 
 @pytest.mark.parametrize("fast", [{}, FAST], ids=["float32", "bf16"])
 def test_dqn_alix_update_on_cuda(fast):
-    model = DQNALIX(
-        "CnnPolicy",
-        gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4, random_goal=False),
-        seed=0,
-        device=CUDA,
-        buffer_size=500,
-        learning_starts=100,
-        batch_size=BATCH,
-        policy_kwargs=dict(hidden_dim=32),
-        **fast,
-    )
+    model = small_dqn(CUDA, policy_kwargs=dict(hidden_dim=32), **fast)
     finite_update(model, ["train/loss"])
