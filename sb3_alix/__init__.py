@@ -26,7 +26,7 @@ def _default_renderer(environ: MutableMapping[str, str]) -> None:
 _default_renderer(os.environ)
 
 import sb3_alix.envs  # noqa: E402,F401  (registers the gymnasium ids)
-from sb3_alix.callbacks import ALIXDiagnosticsCallback  # noqa: E402
+from sb3_alix.callbacks import ALIXDiagnosticsCallback, ALIXLoggingCallback  # noqa: E402
 from sb3_alix.dqn_alix import DER, DQNALIX  # noqa: E402
 from sb3_alix.extractors import ALIXCnn  # noqa: E402
 from sb3_alix.layers import (  # noqa: E402
@@ -56,6 +56,7 @@ __all__ = [
     "TD3LIX",
     "ALIXCnn",
     "ALIXDiagnosticsCallback",
+    "ALIXLoggingCallback",
     "AdaptiveRandomShift",
     "AdaptiveShift",
     "DrQV2",

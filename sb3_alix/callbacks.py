@@ -11,6 +11,9 @@ Algorithm families plug in through a :class:`DiagnosticsAdapter` (the
 critic's / Q-network's features extractor is an :class:`~sb3_alix.extractors.ALIXCnn` through one
 adapter per family, the only place that knows their internals (:class:`ContinuousCriticAdapter`:
 SAC, TD3, DDPG, TQC; :class:`DiscreteQAdapter`: DQN, QR-DQN).
+
+``ALIXLoggingCallback`` logs ``alix/S`` and ``alix/nd`` of those stock algorithms' encoders, as our
+agents' ``train()`` does; ``ALIXDiagnosticsCallback`` is one, with the diagnostics on top.
 """
 
 from __future__ import annotations
@@ -29,11 +32,11 @@ from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import Image
+from stable_baselines3.common.logger import Image, Logger
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch import nn
 
-from sb3_alix.agent_setup import bootstrapped_target
+from sb3_alix.agent_setup import bootstrapped_target, record_updates
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
 from sb3_alix.diagnostics import CriticMeasurement, SelfOverfittingDetector, discounted_returns
 from sb3_alix.dqn_alix import DQNALIX
@@ -43,6 +46,7 @@ from sb3_alix.td3_alix import TD3ALIX
 __all__ = [
     "ADAPTERS",
     "ALIXDiagnosticsCallback",
+    "ALIXLoggingCallback",
     "ContinuousCriticAdapter",
     "DQNALIXAdapter",
     "DiagnosticsAdapter",
@@ -68,6 +72,9 @@ class SelfOverfittingWarning(UserWarning):
 class DiagnosticsAdapter(abc.ABC):
     """One algorithm family as a :class:`~sb3_alix.diagnostics.Critic`: its encoder, its critic's
     outputs from the encoder's *features*, its TD target and its training loss."""
+
+    records_alix = False
+    """Whether the algorithm's own ``train()`` logs ``alix/S`` and ``alix/nd`` (our agents' does)."""
 
     def __init__(self, model: BaseAlgorithm) -> None:
         self.model = model
@@ -112,6 +119,7 @@ class TD3ALIXAdapter(DiagnosticsAdapter):
     """:class:`~sb3_alix.td3_alix.TD3ALIX` and its variants, through their critic methods."""
 
     model: TD3ALIX
+    records_alix = True
 
     @classmethod
     def matches(cls, model: BaseAlgorithm) -> bool:
@@ -138,6 +146,7 @@ class DQNALIXAdapter(DiagnosticsAdapter):
     the unweighted mean of the training's per-sample losses."""
 
     model: DQNALIX
+    records_alix = True
 
     @classmethod
     def matches(cls, model: BaseAlgorithm) -> bool:
@@ -380,9 +389,74 @@ def gather_transitions(
 
 
 # --------------------------------------------------------------------------------------------
-# The callback
+# The callbacks
 # --------------------------------------------------------------------------------------------
-class ALIXDiagnosticsCallback(BaseCallback):
+class _Renamed:
+    """A logger that records ``alix/<key>`` under ``<prefix>/<key>``, so that
+    :func:`~sb3_alix.agent_setup.record_updates` (the one owner of the key names) logs other encoders."""
+
+    def __init__(self, logger: Logger, prefix: str) -> None:
+        self.logger, self.prefix = logger, prefix
+
+    def record(self, key: str, value: Any, exclude: Any = None) -> None:
+        self.logger.record(key.replace("alix", self.prefix, 1), value, exclude)
+
+    def record_mean(self, key: str, value: Any, exclude: Any = None) -> None:
+        self.logger.record_mean(key.replace("alix", self.prefix, 1), value, exclude)
+
+
+def _module_path(name: str) -> str:
+    """``actor.features_extractor`` -> ``actor``: a module's name as a logger key."""
+    return name.removesuffix(".features_extractor").replace(".", "/")
+
+
+class ALIXLoggingCallback(BaseCallback):
+    """Log ``alix/S`` (px) and ``alix/nd`` (mean ND since the last record) of every ``ALIXCnn`` of a
+    stock SB3 / sb3-contrib algorithm, as our agents' ``train()`` does.
+
+    The critic's encoder (the adapter's: the one the TD loss trains, the paper's S) logs under
+    ``alix/``, every other one under its module path, e.g. ``alix/actor/S`` (SAC/TD3's actor
+    extractor). An encoder is recorded at the first step after a backward pass reached its
+    ``NDProbe``, so its values land before SB3's next log dump; encoders no backward reaches
+    (target networks: no ND, an unchanging S) are never logged. On ``TD3ALIX`` / ``DQNALIX`` and
+    their variants it logs nothing: their ``train()`` records these keys itself.
+
+    :param adapter: a :class:`DiagnosticsAdapter` subclass naming the critic's encoder (default:
+        :func:`adapter_for`).
+    """
+
+    def __init__(self, adapter: type[DiagnosticsAdapter] | None = None, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.adapter_class = adapter
+        self.adapter: DiagnosticsAdapter | None = None
+        self.encoders: dict[str, ALIXCnn] = {}
+        """Key prefix -> encoder, for the encoders this callback logs."""
+        self._backward_passes: dict[str, int] = {}
+
+    def _init_callback(self) -> None:
+        self.adapter = self.adapter_class(self.model) if self.adapter_class else adapter_for(self.model)
+        modules = [] if self.adapter.records_alix else self.adapter.module.named_modules()
+        found = [(name, module) for name, module in modules if isinstance(module, ALIXCnn)]
+        self.encoders = {
+            "alix" if module is self.adapter.encoder else f"alix/{_module_path(name)}": module
+            for name, module in found
+        }
+        self._backward_passes = {prefix: e.nd_probe.backward_passes for prefix, e in self.encoders.items()}
+
+    def _on_step(self) -> bool:
+        self.record_alix()
+        return True
+
+    def record_alix(self) -> None:
+        """Record S and ND of each encoder that had a backward pass since its last record."""
+        for prefix, encoder in self.encoders.items():
+            passes = encoder.nd_probe.backward_passes
+            if passes != self._backward_passes[prefix]:
+                self._backward_passes[prefix] = passes
+                record_updates(self.logger if prefix == "alix" else _Renamed(self.logger, prefix), encoder)
+
+
+class ALIXDiagnosticsCallback(ALIXLoggingCallback):
     """Log the paper's self-overfitting diagnostics every ``freq`` calls (section 3, apps. B, F).
 
     :param freq: measure every ``freq`` callback calls (env steps of the vectorised env).
@@ -401,6 +475,8 @@ class ALIXDiagnosticsCallback(BaseCallback):
         it) instead of off; Q-values, targets and the Jacobian are always the deterministic network's.
     :param seed: seeds the batch choice, the Hutchinson probes and the target noise of each call.
     :param adapter: a :class:`DiagnosticsAdapter` subclass (default: :func:`adapter_for`).
+
+    It also logs ``alix/S`` and ``alix/nd`` as :class:`ALIXLoggingCallback` does.
     """
 
     def __init__(
@@ -419,7 +495,7 @@ class ALIXDiagnosticsCallback(BaseCallback):
         adapter: type[DiagnosticsAdapter] | None = None,
         verbose: int = 0,
     ) -> None:
-        super().__init__(verbose)
+        super().__init__(adapter, verbose)
         if freq < 1 or batch_size < 2 or jacobian_batch_size < 1:
             raise ValueError(
                 f"need freq >= 1, batch_size >= 2, jacobian_batch_size >= 1; got {freq}, {batch_size}, "
@@ -434,8 +510,7 @@ class ALIXDiagnosticsCallback(BaseCallback):
             ema_decay,
         )
         self.detector = SelfOverfittingDetector(target_threshold, mc_threshold, patience)
-        self.regularize, self.seed, self.adapter_class = regularize, seed, adapter
-        self.adapter: DiagnosticsAdapter | None = None
+        self.regularize, self.seed = regularize, seed
         self.measurement: CriticMeasurement | None = None
         self.warned = False
 
@@ -449,10 +524,11 @@ class ALIXDiagnosticsCallback(BaseCallback):
         return 0 if self.measurement is None else self.measurement.n_measurements
 
     def _init_callback(self) -> None:
-        self.adapter = self.adapter_class(self.model) if self.adapter_class else adapter_for(self.model)
+        super()._init_callback()
         check_buffer(self.model.replay_buffer)
 
     def _on_step(self) -> bool:
+        self.record_alix()
         if self.n_calls % self.freq == 0:
             self.measure()
         return True

@@ -98,12 +98,12 @@ def td3_runs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("diag")
     callback = keep_measurements(small_callback())
     with_cb, capture = td3_run(callback, folder)
-    without_cb, _ = td3_run(None)
-    return with_cb, without_cb, callback, capture, folder
+    without_cb, capture_without = td3_run(None)
+    return with_cb, without_cb, callback, capture, folder, capture_without
 
 
 def test_logs_every_key_to_the_logger(td3_runs):
-    _, _, callback, capture, folder = td3_runs
+    _, _, callback, capture, folder, _ = td3_runs
     assert isinstance(callback.adapter, TD3ALIXAdapter)
     assert callback.n_measurements == 5  # steps 60, 70, 80, 90, 100 (the batch needs a finished episode)
     last = capture.dumps[-1]
@@ -125,7 +125,7 @@ def test_logs_every_key_to_the_logger(td3_runs):
 
 def test_every_measurement_reaches_the_logger(td3_runs):
     """Five measurements (steps 60-100) fall between the dumps at 50 and 100: the dump holds their mean."""
-    _, _, callback, capture, _ = td3_runs
+    _, _, callback, capture, _, _ = td3_runs
     assert len(callback.measured) == 5
     for key in ("q_mean", "pearson_q_target", "nd_instant_released"):
         values = [m[key] for m in callback.measured]
@@ -133,8 +133,17 @@ def test_every_measurement_reaches_the_logger(td3_runs):
         assert capture.dumps[-1][f"diagnostics/{key}"] == pytest.approx(np.mean(values), rel=1e-9), key
 
 
+def test_our_agents_alix_logs_are_their_own(td3_runs):
+    """TD3ALIX.train() logs alix/S and alix/nd; the callback adds none (no second pop of the probe)."""
+    _, _, callback, capture, _, capture_without = td3_runs
+    assert callback.encoders == {}
+    dumps = [{k: v for k, v in d.items() if k.startswith("alix/")} for d in capture.dumps]
+    assert dumps == [{k: v for k, v in d.items() if k.startswith("alix/")} for d in capture_without.dumps]
+    assert set(dumps[-1]) == {"alix/S", "alix/nd"}
+
+
 def test_training_is_unchanged_and_s_never_moves(td3_runs):
-    with_cb, without_cb, _, _, _ = td3_runs
+    with_cb, without_cb, _, _, _, _ = td3_runs
     state_a, state_b = with_cb.policy.state_dict(), without_cb.policy.state_dict()
     assert state_a.keys() == state_b.keys()
     for key in state_a:  # includes S and its Adam state, which the callback's backward passes never move
@@ -149,7 +158,7 @@ def test_training_is_unchanged_and_s_never_moves(td3_runs):
 
 
 def test_measure_restores_modes_rng_grads_and_s(td3_runs):
-    model, _, callback, _, _ = td3_runs
+    model, _, callback, _, _, _ = td3_runs
     model.policy.set_training_mode(True)
     model.actor.eval()  # an unusual mix of modes must come back as it was
     modes = [m.training for m in model.policy.modules()]
@@ -170,7 +179,7 @@ def test_measure_restores_modes_rng_grads_and_s(td3_runs):
 
 
 def test_self_overfitting_warning_fires_once(td3_runs, monkeypatch):
-    model, _, _, _, _ = td3_runs
+    model, _, _, _, _, _ = td3_runs
     callback = small_callback(patience=2)
     callback.init_callback(model)
     compute = callback._compute
@@ -223,6 +232,11 @@ def test_stock_sb3_algorithms_with_alixcnn(cls, env_id, kwargs, adapter, buffer_
     assert callback.n_measurements == 3
     last = capture.dumps[-1]
     assert all(f"diagnostics/{key}" in last for key in SCALARS + IMAGES)
+    alix = {key for key in last if key.startswith("alix/")}  # as ALIXLoggingCallback: actor, critic
+    assert alix == (
+        {"alix/S", "alix/nd"} | ({"alix/actor/S", "alix/actor/nd"} if cls in (SAC, TD3, TQC) else set())
+    )
+    assert all(np.isfinite(last[key]) for key in alix) and last["alix/S"] != 1.25
     assert np.isfinite(last["diagnostics/pearson_q_mc"]) and last["diagnostics/jacobian_frobenius"] > 0
     # MC returns from the raw per-step rewards: the first episode's first transition
     slots, envs, returns = candidate_transitions(model.replay_buffer, model.gamma)
