@@ -13,17 +13,17 @@ numbers each agent uses: docs/algorithm.md.
 Modules inside the package import from their defining modules, never from this root.
 """
 
-import os
-from collections.abc import MutableMapping
+import os as _os
+from collections.abc import MutableMapping as _MutableMapping
 
 
-def _default_renderer(environ: MutableMapping[str, str]) -> None:
+def _default_renderer(environ: _MutableMapping[str, str]) -> None:
     """``MUJOCO_GL=egl`` (headless) unless ``environ`` names a renderer; an empty value names none."""
     if not environ.get("MUJOCO_GL"):
         environ["MUJOCO_GL"] = "egl"
 
 
-_default_renderer(os.environ)
+_default_renderer(_os.environ)
 
 import sb3_alix.envs  # noqa: E402,F401  (registers the gymnasium ids)
 from sb3_alix.callbacks import ALIXDiagnosticsCallback, ALIXLoggingCallback  # noqa: E402

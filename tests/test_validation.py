@@ -10,6 +10,7 @@ from pathlib import Path
 import gymnasium as gym
 import gymnasium.envs.registration as registration
 import pytest
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_alix.envs.registration import FIXTURE_TASKS, action_space_type
@@ -92,6 +93,26 @@ CASES = [
     (["--seed", "-3"], "argument --seed: -3 is not allowed; it must be an int in [0, 4.29497e+09]"),
     (["--seed", "x"], "argument --seed: 'x' is not an int"),
     (["--env-kwargs", "grayscale"], "argument --env-kwargs: 'grayscale' is not key:value"),
+    # env kwargs, checked against the env's constructor (before, gym.make's traceback after the run folder)
+    (["--env-kwargs", "foo:1"], "unknown env_kwargs.'foo' for pixel-reach (from --env-kwargs); valid: image_size, frame_stack"),
+    (["--env-kwargs", "frame_stack:'three'"], "env_kwargs.frame_stack = 'three' (from --env-kwargs): must be an int >= 1"),
+    (["--env-kwargs", "frame_stack:0"], "env_kwargs.frame_stack = 0 (from --env-kwargs): must be >= 1 (an int)"),
+    (["--env-kwargs", "discrete:True"], "env_kwargs.discrete = True (from --env-kwargs): set by the env id pixel-reach"),
+    (["--algo", "dqn_alix", "--env", "atari100k-pong", "--env-kwargs", "grayscale:False"],
+     "unknown env_kwargs.'grayscale' for atari100k-pong (from --env-kwargs); valid: frame_skip, screen_size"),
+    (["--algo", "dqn_alix", "--env", "atari100k-pong", "--eval-env-kwargs", "repeat_action_probability:1.5"],
+     "eval_env_kwargs.repeat_action_probability = 1.5 (from --eval-env-kwargs): must be in [0, 1]"),
+    (["--env", "dmc-cheetah-run", "--env-kwargs", "image_size:'84'"], "env_kwargs.image_size = '84' (from --env-kwargs): must be an int"),
+    # nested kwargs that were checked only once the envs were built
+    (["-params", "policy_kwargs:dict(q_heads='x')"], "policy_kwargs.q_heads = 'x' (from -params): must be one of 'ensemble', 'separate'"),
+    (["-params", "policy_kwargs:dict(q_head_init='tanh')"], "policy_kwargs.q_head_init = 'tanh' (from -params): must be one of"),
+    (["-params", "replay_buffer_kwargs:dict(tail_windows=3)"], "replay_buffer_kwargs.tail_windows = 3 (from -params): must be a bool"),
+    (["-params", "replay_buffer_kwargs:dict(n_step=3)"],
+     "unknown replay_buffer_kwargs.'n_step' for FrameStackNStepReplayBuffer (from -params); did you mean n_steps"),
+    (["--algo", "dqn_alix", "--env", "pixel-reach-discrete", "-params", "replay_buffer_kwargs:dict(alpha=-1)"],
+     "replay_buffer_kwargs.alpha = -1 (from -params): must be >= 0"),
+    # a device that is not there
+    (["--device", "cdua"], "--device 'cdua': not a torch device; allowed: auto, cpu, cuda, cuda:N"),
     # kept from before: names, ids, files, action spaces
     (["--algo", "td3_alx"], "unknown algorithm 'td3_alx'; valid: td3_alix"),
     (["--algo", "ppo"], "unknown algorithm 'ppo'"),
@@ -103,6 +124,10 @@ CASES = [
     (["--env", "dmc-cheetah-run", "--algo", "dqn_alix"], "DQNALIX needs a Discrete action space"),
     (["--resume", "x", "--algo", "der"], "--resume continues a run with its own arguments; drop --env -params -f --algo"),
 ]  # fmt: skip
+
+
+if not th.cuda.is_available():
+    CASES.append((["--device", "cuda"], "--device 'cuda': CUDA is not available here"))
 
 
 @pytest.mark.parametrize("argv,message", CASES, ids=[" ".join(a) for a, _ in CASES])
@@ -178,3 +203,47 @@ def test_help_offers_only_our_algorithms(capsys):
     for flag in ("--demo", "--no-progress", "--checkpoint-freq N", "--keep-checkpoints K", "--resume PATH"):
         assert flag in text
     assert "(default 100000; 0: none)" in text and "(default 2)" in text
+
+
+def test_atari_evaluation_env_keeps_the_training_protocol(built):
+    """Sticky actions (and every other kwarg) of the training env reach the evaluation env, which adds
+    the paper's scoring protocol (whole games, raw scores); --eval-env-kwargs wins key by key."""
+    sticky = [
+        "--algo",
+        "dqn_alix",
+        "--env",
+        "atari100k-pong",
+        "--env-kwargs",
+        "repeat_action_probability:0.25",
+    ]
+    plan = options.prepare(options.parse(sticky))
+    assert plan.env_kwargs == {"repeat_action_probability": 0.25}
+    assert plan.eval_env_kwargs == {
+        "repeat_action_probability": 0.25,
+        "clip_rewards": False,
+        "terminal_on_life_loss": False,
+    }
+    plan = options.prepare(options.parse([*sticky, "--eval-env-kwargs", "repeat_action_probability:0.0"]))
+    assert plan.eval_env_kwargs["repeat_action_probability"] == 0.0
+    assert built == []
+
+
+def test_demo_logs_every_episode():
+    plan = options.prepare(options.parse(["--env", "dmc-cheetah-run", "--demo"]))
+    assert plan.log_interval == 1 and plan.demo["log_interval"] == 1
+    plan = options.prepare(options.parse(["--env", "dmc-cheetah-run", "--demo", "--log-interval", "4"]))
+    assert plan.log_interval == 4 and "log_interval" not in plan.demo
+
+
+def test_sticky_training_gives_a_sticky_evaluation_env(tmp_path, monkeypatch):
+    """The evaluation env rl-zoo3's manager builds for a sticky-action Atari run is sticky (it was not)."""
+    from sb3_alix.experiment import ResumableExperimentManager
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["--algo", "dqn_alix", "--env", "atari100k-pong", "--env-kwargs", "repeat_action_probability:0.25"]
+    manager = ResumableExperimentManager(options.prepare(options.parse(argv)))
+    for eval_env in (False, True):
+        env = manager.create_envs(1, eval_env=eval_env, no_log=True)
+        ale = env.envs[0].unwrapped.ale
+        assert ale.getFloat("repeat_action_probability") == pytest.approx(0.25), f"eval_env={eval_env}"
+        env.close()

@@ -28,6 +28,7 @@ from sb3_alix.runs.validation import (
     Bounds,
     check_action_space,
     check_algo,
+    check_env_kwargs,
     check_hyperparameters,
 )
 from sb3_alix.zoo import ALGORITHMS, config_for, default_config, read_config
@@ -44,9 +45,10 @@ DEMO_OVERRIDES: dict[str, Any] = {
 }
 DEMO_DMC_ENV_KWARGS = {"fast_render": True}
 DEMO_EVAL_FREQ, DEMO_EVAL_EPISODES = 1000, 2
+DEMO_LOG_INTERVAL = 1  # log (alix/S, train/*, rollout/*) every episode, so S can be watched
 SEED_BOUNDS = Bounds(0, 2**32 - 1)
 # options --resume accepts beside itself (the run's own arguments are reused)
-RESUME_OPTIONS = ("--resume-fallback", "--no-progress")
+RESUME_OPTIONS = ("--resume-fallback", "--force", "--no-progress")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -137,6 +139,11 @@ def _our_options(parser: argparse.ArgumentParser) -> None:
         "--resume-fallback",
         action="store_true",
         help="with --resume: skip damaged checkpoints, take the newest good one",
+    )
+    group.add_argument(
+        "--force",
+        action="store_true",
+        help="with --resume: continue a finished run from its newest checkpoint (its final model is rewritten)",
     )
 
 
@@ -229,7 +236,9 @@ class RunPlan:
     n_timesteps: int  # -n, or -1: the config's
     eval_freq: int
     eval_episodes: int
-    eval_env_kwargs: dict[str, Any] | None
+    log_interval: int  # episodes between logger dumps (-1: the algorithm's default, -2: none)
+    env_kwargs: dict[str, Any]  # the training env's: the config's, --demo's, then --env-kwargs
+    eval_env_kwargs: dict[str, Any]  # the training env's, the suite's evaluation protocol, --eval-env-kwargs
     tensorboard_root: Path | None
     demo: dict[str, Any]  # what --demo changed
 
@@ -249,20 +258,18 @@ def prepare(args: argparse.Namespace) -> RunPlan:
         raise ValueError(f"-i {args.trained_agent}: must be an existing .zip file of a trained agent")
     config_file = Path(args.conf_file) if args.conf_file else default_config(args.algo)
     config = config_for(config_file, args.env, read_config(config_file))
+    check_device(args.device)
     overrides = dict(args.hyperparams or {})
-    demo = {}
-    if args.demo:
-        demo = dict(DEMO_OVERRIDES)
-        if args.env in DMC_TASKS:
-            demo["env_kwargs"] = {**config.get("env_kwargs", {}), **DEMO_DMC_ENV_KWARGS}
+    demo = dict(DEMO_OVERRIDES) if args.demo else {}
     sources = {key: f"from {config_file}" for key in config}
     sources |= {key: "from --demo" for key in demo} | {key: "from -params" for key in overrides}
     hyperparams = check_hyperparameters(
         algo_cls, {**config, **demo, **overrides}, total_steps=args.n_timesteps, sources=sources
     )
-    eval_env_kwargs = args.eval_env_kwargs
-    if eval_env_kwargs is None and args.env in ATARI100K_TASKS:
-        eval_env_kwargs = dict(EVAL_KWARGS)  # the paper scores whole games with raw rewards
+    env_kwargs, eval_env_kwargs = env_kwargs_of(args, hyperparams.get("env_kwargs") or {}, sources)
+    hyperparams.pop("env_kwargs", None)
+    if env_kwargs:
+        hyperparams["env_kwargs"] = env_kwargs  # rl-zoo3 records it in config.yml
     tb = args.tensorboard_log
     return RunPlan(
         args=args,
@@ -272,9 +279,63 @@ def prepare(args: argparse.Namespace) -> RunPlan:
         n_timesteps=-1 if args.n_timesteps is None else args.n_timesteps,
         eval_freq=args.eval_freq or (DEMO_EVAL_FREQ if args.demo else EVAL_FREQ),
         eval_episodes=args.eval_episodes or (DEMO_EVAL_EPISODES if args.demo else EVAL_EPISODES),
+        log_interval=DEMO_LOG_INTERVAL if args.demo and args.log_interval == -1 else args.log_interval,
+        env_kwargs=env_kwargs,
         eval_env_kwargs=eval_env_kwargs,
         tensorboard_root=(
             layout.default_tensorboard_root(args.log_folder) if tb is None else Path(tb) if tb else None
         ),
-        demo={key: hyperparams[key] for key in demo if key not in overrides},
+        demo=_demo_changes(args, {key: hyperparams[key] for key in demo if key not in overrides}),
     )
+
+
+def _demo_changes(args: argparse.Namespace, hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """What ``--demo`` changed: ``hyperparams``, the DMC env kwargs and the log interval it set."""
+    if not args.demo:
+        return {}
+    changes = dict(hyperparams)
+    if args.env in DMC_TASKS and not set(DEMO_DMC_ENV_KWARGS) & set(args.env_kwargs or {}):
+        changes["env_kwargs"] = DEMO_DMC_ENV_KWARGS
+    if args.log_interval == -1:
+        changes["log_interval"] = DEMO_LOG_INTERVAL
+    return changes
+
+
+def env_kwargs_of(
+    args: argparse.Namespace, config_kwargs: dict[str, Any], sources: dict[str, str]
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The training and evaluation envs' kwargs, checked against the env's constructor.
+
+    Training: the config's ``env_kwargs``, then ``--demo``'s (faster DMC rendering), then
+    ``--env-kwargs``, key by key. Evaluation: the training env's (the same protocol: sticky actions,
+    frame skip, image size, ...), then the suite's evaluation protocol (Atari: whole games, raw scores),
+    then ``--eval-env-kwargs``."""
+    demo = DEMO_DMC_ENV_KWARGS if args.demo and args.env in DMC_TASKS else {}
+    check_env_kwargs(args.env, config_kwargs, f" ({sources.get('env_kwargs', 'from the config')})")
+    check_env_kwargs(args.env, args.env_kwargs or {}, " (from --env-kwargs)")
+    check_env_kwargs(args.env, args.eval_env_kwargs or {}, " (from --eval-env-kwargs)", "eval_env_kwargs")
+    env_kwargs = {**config_kwargs, **demo, **(args.env_kwargs or {})}
+    protocol = EVAL_KWARGS if args.env in ATARI100K_TASKS else {}
+    return env_kwargs, {**env_kwargs, **protocol, **(args.eval_env_kwargs or {})}
+
+
+def check_device(device: str) -> None:
+    """``--device``: ``auto``, or a torch device that exists here (``cuda`` without CUDA is an error,
+    not a silent CPU run)."""
+    import torch as th
+
+    if device == "auto":
+        return
+    try:
+        parsed = th.device(device)
+    except RuntimeError:
+        raise ValueError(
+            f"--device {device!r}: not a torch device; allowed: auto, cpu, cuda, cuda:N"
+        ) from None
+    if parsed.type == "cuda":
+        if not th.cuda.is_available():
+            raise ValueError(f"--device {device!r}: CUDA is not available here (torch {th.__version__})")
+        if parsed.index is not None and parsed.index >= th.cuda.device_count():
+            raise ValueError(f"--device {device!r}: only {th.cuda.device_count()} CUDA device(s) here")
+    elif parsed.type != "cpu" and not getattr(th, parsed.type).is_available():
+        raise ValueError(f"--device {device!r}: {parsed.type} is not available here")

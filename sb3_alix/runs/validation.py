@@ -12,6 +12,9 @@ is allowed. Hyperparameters are checked per algorithm:
   :data:`CHOICES`, schedules must parse;
 * cross-checks: ``batch_size <= buffer_size``, ``learning_starts`` < the run's total steps,
   ``v_min < v_max``.
+
+Env kwargs (``--env-kwargs``, a config's ``env_kwargs``) are checked the same way against the env's own
+constructor (:func:`check_env_kwargs`), without building it.
 """
 
 from __future__ import annotations
@@ -31,11 +34,13 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 
+from sb3_alix.buffers import FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.envs.registration import action_space_type
 from sb3_alix.extractors import ARCHITECTURES, REGULARIZERS, ALIXCnn
 from sb3_alix.fast_path import PRECISIONS
 from sb3_alix.layers import PRESETS
 from sb3_alix.schedules import parse_schedule
+from sb3_alix.td3_alix.policies import Q_HEAD_GAINS, Q_HEAD_LAYOUTS
 from sb3_alix.zoo import ALGORITHMS, ZOO_EVALUATED, ZOO_KEYS
 
 
@@ -105,6 +110,21 @@ RANGES: dict[str, Bounds] = {
     "sigma0": AT_LEAST_0,
     "lix_shift": AT_LEAST_0,
     "shift_pad": AT_LEAST_0,
+    "min_episode_length": AT_LEAST_1,
+    "alpha": AT_LEAST_0,
+    "beta": UNIT,
+    "priority_eps": POSITIVE,
+    # env kwargs
+    "image_size": AT_LEAST_1,
+    "action_repeat": AT_LEAST_1,
+    "frame_skip": AT_LEAST_1,
+    "screen_size": AT_LEAST_1,
+    "noop_max": AT_LEAST_0,
+    "repeat_action_probability": UNIT,
+    "max_episode_frames": AT_LEAST_1,
+    "episode_length": AT_LEAST_1,
+    "time_limit": POSITIVE,
+    "max_episode_steps": AT_LEAST_1,
 }
 # the strings some arguments take, from the modules that define them
 CHOICES: dict[str, tuple[str, ...]] = {
@@ -112,11 +132,16 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "arch": tuple(ARCHITECTURES),
     "preset": tuple(PRESETS),
     "precision": PRECISIONS,
+    "q_heads": Q_HEAD_LAYOUTS,
+    "q_head_init": tuple(Q_HEAD_GAINS),
+    "render_mode": ("rgb_array",),
 }
 # schedules given as strings, checked by their parser
 SCHEDULES: dict[str, Callable[[Any], Any]] = {"std_schedule": parse_schedule}
 # nested kwargs and the constructor they go to (policy_kwargs: the algorithm's policy)
 NESTED: dict[str, type] = {"encoder_kwargs": ALIXCnn}
+# gym.make's own keyword arguments, accepted beside the env constructor's
+GYM_MAKE_KWARGS = {"max_episode_steps": int | None, "disable_env_checker": bool | None}
 # constructor arguments that are not hyperparameters (the experiment sets them)
 NOT_HYPERPARAMETERS = {
     "self",
@@ -308,9 +333,16 @@ def _check_value(name: str, value: Any, annotation: Any, where: str, prefix: str
 
 
 def _check_kwargs(
-    target: Callable, kwargs: dict[str, Any], owner: str, where: str, prefix: str = ""
+    target: Callable,
+    kwargs: dict[str, Any],
+    owner: str,
+    where: str,
+    prefix: str = "",
+    annotations: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    annotations = _annotations(target)
+    """``kwargs`` of ``target`` checked by name (close names suggested) and value; ``annotations``:
+    the names and types allowed, if not ``target``'s signature."""
+    annotations = _annotations(target) if annotations is None else annotations
     checked = {}
     for name, value in kwargs.items():
         if name not in annotations:
@@ -382,9 +414,66 @@ def check_hyperparameters(
         if kwargs is not None:
             kwargs = _check_kwargs(policy_cls, kwargs, policy_cls.__name__, at, "policy_kwargs.")
         checked["policy_kwargs"] = kwargs
+    if checked.get("replay_buffer_kwargs"):
+        checked["replay_buffer_kwargs"] = _check_buffer_kwargs(
+            {**defaults, **checked}, where.get("replay_buffer_kwargs", "")
+        )
     where = {key: f" ({algo_cls.__name__}'s default)" for key in defaults} | where
     _cross_check({**defaults, **checked}, _defaults(policy_cls), total_steps, where)
     return checked
+
+
+# replay buffer arguments SB3's ``_setup_model`` passes itself
+SB3_BUFFER_ARGUMENTS = {"buffer_size", "n_envs", "optimize_memory_usage"}
+
+
+def _check_buffer_kwargs(hyperparams: dict[str, Any], where: str) -> dict[str, Any]:
+    """``replay_buffer_kwargs`` checked against the buffer the run will build: ``replay_buffer_class``,
+    else our agents' frame replay (prioritised with DQNALIX's ``prioritized_replay``)."""
+    buffer_cls = hyperparams.get("replay_buffer_class") or (
+        PrioritizedFrameStackNStepReplayBuffer
+        if hyperparams.get("prioritized_replay")
+        else FrameStackNStepReplayBuffer
+    )
+    annotations = {}
+    for cls in reversed(buffer_cls.__mro__):  # a subclass's **kwargs reach its bases' arguments
+        if "__init__" in vars(cls) and cls is not object:
+            annotations.update(_annotations(cls))
+    annotations = {k: v for k, v in annotations.items() if k not in SB3_BUFFER_ARGUMENTS}
+    return _check_kwargs(
+        buffer_cls,
+        hyperparams["replay_buffer_kwargs"],
+        buffer_cls.__name__,
+        where,
+        "replay_buffer_kwargs.",
+        annotations,
+    )
+
+
+def check_env_kwargs(
+    env_id: str, kwargs: dict[str, Any], where: str = "", option: str = "env_kwargs"
+) -> None:
+    """``kwargs`` for ``gym.make(env_id, **kwargs)`` checked against the env constructor's signature
+    (names, types, :data:`RANGES`) without building the env; the kwargs its id sets (``domain``,
+    ``game``, ...) are not overridable. A constructor taking ``**kwargs`` is checked only by its named
+    arguments' types."""
+    from gymnasium.envs.registration import load_env_creator
+
+    spec = gym.spec(env_id)
+    creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
+    annotations = {k: v for k, v in _annotations(creator).items() if k not in spec.kwargs}
+    function = creator.__init__ if isinstance(creator, type) else creator
+    open_ended = any(p.kind is p.VAR_KEYWORD for p in inspect.signature(function).parameters.values())
+    fixed = [key for key in kwargs if key in spec.kwargs]
+    if fixed:
+        raise ValueError(
+            f"{option}.{fixed[0]} = {kwargs[fixed[0]]!r}{where}: set by the env id {env_id} "
+            f"({fixed[0]}={spec.kwargs[fixed[0]]!r}); choose another id instead"
+        )
+    allowed = {**annotations, **GYM_MAKE_KWARGS}
+    if open_ended:
+        kwargs = {k: v for k, v in kwargs.items() if k in allowed}
+    _check_kwargs(creator, kwargs, env_id, where, f"{option}.", allowed)
 
 
 def _defaults(algo_cls: type[BaseAlgorithm]) -> dict[str, Any]:
