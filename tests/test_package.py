@@ -100,3 +100,20 @@ def test_cheap_import_and_empty_mujoco_gl_renders_a_dmc_task():
         "env.close()"
     )
     assert _python(code, MUJOCO_GL="").splitlines() == ["[]", "(9, 16, 16) True"]
+
+
+def test_root_namespace_holds_only_the_api_and_subpackages():
+    """``dir(sb3_alix)``: the public names, the package's own modules, private helpers; no leaked imports."""
+    import types
+
+    leaked = [
+        name
+        for name in dir(sb3_alix)
+        if not name.startswith("_")
+        and name not in sb3_alix.__all__
+        and not (
+            isinstance(getattr(sb3_alix, name), types.ModuleType)
+            and getattr(sb3_alix, name).__name__.startswith("sb3_alix")
+        )
+    ]
+    assert leaked == []
