@@ -5,6 +5,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import DQN, SAC, TD3
+from stable_baselines3.common.logger import Logger
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import sb3_alix.envs  # noqa: F401  (env ids)
@@ -14,10 +15,8 @@ from sb3_alix.layers import PRESETS
 EPISODE = 25  # steps per fixture episode: the logs are dumped at 25 and 50, training starts at 25
 
 
-def stock(cls, env_id, share_features_extractor=None, **kwargs):
-    policy_kwargs = dict(features_extractor_class=ALIXCnn, net_arch=[32])
-    if share_features_extractor is not None:
-        policy_kwargs["share_features_extractor"] = share_features_extractor
+def stock(cls, env_id, policy_kwargs=None, **kwargs):
+    policy_kwargs = dict(features_extractor_class=ALIXCnn, net_arch=[32], **(policy_kwargs or {}))
     return cls(
         "CnnPolicy",
         gym.make(env_id, episode_length=EPISODE),
@@ -55,23 +54,32 @@ def test_stock_algorithm_writes_s_and_nd_to_tensorboard(
 
 
 @pytest.mark.parametrize(
-    "cls, share, expected",
+    "cls, policy_kwargs, expected",
     [
-        (SAC, None, {"alix": "critic", "alix/actor": "actor", "alix/critic_target": "critic_target"}),
-        (SAC, True, {"alix": "critic", "alix/critic_target": "critic_target"}),
-        (TD3, None, {"alix": "critic", "alix/actor": "actor", "alix/actor_target": "actor_target",
-                     "alix/critic_target": "critic_target"}),
-        (DQN, None, {"alix": "q_net", "alix/q_net_target": "q_net_target"}),
+        (SAC, {}, {"alix": "critic", "alix/actor": "actor", "alix/critic_target": "critic_target"}),
+        (SAC, dict(share_features_extractor=True), {"alix": "critic", "alix/critic_target": "critic_target"}),
+        (TD3, {}, {"alix": "critic", "alix/actor": "actor", "alix/actor_target": "actor_target",
+                   "alix/critic_target": "critic_target"}),
+        (DQN, {}, {"alix": "q_net", "alix/q_net_target": "q_net_target"}),
     ],
 )  # fmt: skip
-def test_every_encoder_has_a_prefix_the_critics_alix(cls, share, expected):
+def test_every_encoder_has_a_prefix_the_critics_alix(cls, policy_kwargs, expected):
     env_id = "pixel-reach-discrete" if cls is DQN else "pixel-reach"
-    model = stock(cls, env_id, share_features_extractor=share)
+    model = stock(cls, env_id, policy_kwargs)
     callback = ALIXLoggingCallback()
     callback.init_callback(model)
     assert callback.encoders == {
         prefix: getattr(model.policy, name).features_extractor for prefix, name in expected.items()
     }
+
+
+def test_an_encoder_without_adaptive_s_logs_nd_only(one_torch_thread):
+    lix = dict(features_extractor_kwargs=dict(regularizer="lix"))
+    model = stock(DQN, "pixel-reach-discrete", lix, train_freq=1)
+    model.set_logger(Logger(None, []))
+    model.learn(EPISODE + 2, callback=ALIXLoggingCallback())  # two updates, recorded after each
+    logged = model.logger.name_to_value
+    assert np.isfinite(logged["alix/nd"]) and "alix/S" not in logged
 
 
 def test_our_agents_log_s_and_nd_themselves():
