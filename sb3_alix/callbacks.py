@@ -430,7 +430,7 @@ class ALIXLoggingCallback(BaseCallback):
         self.adapter_class = adapter
         self.adapter: DiagnosticsAdapter | None = None
         self.encoders: dict[str, ALIXCnn] = {}
-        """Key prefix -> encoder, for the encoders this callback logs."""
+        """Key prefix -> every ``ALIXCnn`` of the policy (none on our agents)."""
         self._backward_passes: dict[str, int] = {}
 
     def _init_callback(self) -> None:
