@@ -14,9 +14,10 @@ For ``atari100k-*`` ids the evaluation env defaults to whole games with unclippe
 Checkpoints (docs/checkpoints.md): every ``--checkpoint-freq`` agent steps (default 100000; 0: off) the
 run writes a resumable checkpoint to ``<run folder>/checkpoints`` (the newest ``--keep-checkpoints``
 are kept); ``python train.py --resume <run folder>`` continues it with its original arguments
-(``--resume-fallback``: use the newest good checkpoint if the newest is damaged). Ctrl-C (SIGINT) or
-SIGTERM writes a checkpoint at the current step, leaves the final model unwritten, prints how to
-resume and exits with 130 / 143.
+(``--resume-fallback``: use the newest good checkpoint if the newest is damaged; a finished run is
+refused unless ``--force``). Ctrl-C (SIGINT) or SIGTERM writes a checkpoint at the current step, leaves
+the final model unwritten, prints how to resume and exits with 130 / 143. Model files are written
+atomically (``sb3_alix.saving``): a full disk leaves the previous file, never a truncated one.
 
 ``--demo`` runs a reduced-scale job (2000 agent steps: 1000 of random actions, then 500 updates; the numbers
 it changes are printed) instead of the paper's budget: ``make train`` (seed 0) took 3.5 min on an idle
@@ -44,7 +45,15 @@ def resolve(argv: list[str]) -> tuple[RunPlan, list[str], Path | None]:
     if args.resume is None:
         return prepare(args), [a for a in argv if a != "--no-progress"], None
     checkpoint = find_checkpoint(args.resume, fallback=args.resume_fallback).resolve()
-    record = layout.read_train_args(layout.run_folder_of(checkpoint))
+    run = layout.run_folder_of(checkpoint)
+    record = layout.read_train_args(run)
+    original = parse(record["argv"] + (["--no-progress"] if args.no_progress else []))
+    final = layout.final_model(run, original.env)
+    if final.is_file() and not args.force:
+        raise ValueError(
+            f"--resume {args.resume}: the run is finished (its final model {final} exists); "
+            "pass --force to train it again from its newest checkpoint"
+        )
     if Path(record["cwd"]).resolve() != Path.cwd().resolve():
         if not Path(record["cwd"]).is_dir():
             raise ValueError(
@@ -52,7 +61,6 @@ def resolve(argv: list[str]) -> tuple[RunPlan, list[str], Path | None]:
             )
         print(f"Resuming in {record['cwd']}, where the run started (its paths are relative to it)")
         os.chdir(record["cwd"])
-    original = parse(record["argv"] + (["--no-progress"] if args.no_progress else []))
     return prepare(original), record["argv"], checkpoint
 
 

@@ -34,6 +34,7 @@ from stable_baselines3.common.utils import check_for_correct_spaces
 from sb3_alix import run_state
 from sb3_alix.runs import layout
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
+from sb3_alix.saving import fsync
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
@@ -49,14 +50,6 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: file.read(1 << 22), b""):
             digest.update(block)
     return digest.hexdigest()
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def read_manifest(checkpoint: str | Path) -> dict[str, Any]:
@@ -99,6 +92,8 @@ def find_checkpoint(path: str | Path, fallback: bool = False) -> Path:
     ``path/checkpoints`` (or ``path`` as a ``checkpoints`` folder). A bad newest checkpoint raises
     :class:`CheckpointError` unless ``fallback``, which takes the newest good one (and says which it skipped)."""
     path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path} does not exist: expected a run folder or a checkpoint folder")
     if (path / MANIFEST).is_file():
         validate(path)
         return path
@@ -144,7 +139,7 @@ def save_checkpoint(
         pickle.dump(state, file, protocol=pickle.HIGHEST_PROTOCOL)
     files = {}
     for path in sorted(partial.iterdir()):
-        _fsync(path)
+        fsync(path)
         files[path.name] = {"bytes": path.stat().st_size, "sha256": _sha256(path)}
     manifest = {
         "format": FORMAT_VERSION,
@@ -154,11 +149,11 @@ def save_checkpoint(
         "files": files,
     }
     (partial / MANIFEST).write_text(json.dumps(manifest, indent=1))
-    _fsync(partial / MANIFEST)
+    fsync(partial / MANIFEST)
     if final.exists():  # a checkpoint at this step from an earlier attempt of the run
         shutil.rmtree(final)
     os.rename(partial, final)
-    _fsync(folder)
+    fsync(folder)
     for old in layout.list_checkpoints(folder)[: -max(keep, 1)]:
         shutil.rmtree(old)
     return final

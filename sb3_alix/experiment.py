@@ -59,6 +59,7 @@ class ResumableExperimentManager(ExperimentManager):
         interrupts: Interrupts | None = None,
     ) -> None:
         args = plan.args
+        self.uuid_str = f"_{uuid.uuid4()}" if args.uuid else ""
         super().__init__(
             args,
             args.algo,
@@ -85,7 +86,7 @@ class ResumableExperimentManager(ExperimentManager):
             n_startup_trials=args.n_startup_trials,
             n_evaluations=args.n_evaluations,
             truncate_last_trajectory=args.truncate_last_trajectory,
-            uuid_str=f"_{uuid.uuid4()}" if args.uuid else "",
+            uuid_str=self.uuid_str,
             seed=args.seed,
             log_interval=args.log_interval,
             save_replay_buffer=args.save_replay_buffer,
@@ -108,12 +109,21 @@ class ResumableExperimentManager(ExperimentManager):
             self.save_path = str(run)
             self.params_path = f"{self.save_path}/{self.env_name}"
             self.tensorboard_dir = layout.resumed_tensorboard_dir(run, layout.read_train_args(run))
-        elif plan.tensorboard_root is not None:
-            self.tensorboard_dir = layout.tensorboard_dir(
-                plan.tensorboard_root, self.env_name, plan.algo_cls.__name__
-            )
         else:
-            self.tensorboard_dir = None
+            self.tensorboard_dir = None  # a new run's: claimed with its run folder
+
+    def create_log_folder(self) -> None:
+        """A new run claims its run folder and TensorBoard folder (``mkdir``), so runs started at once into
+        one log folder never share either (rl-zoo3 only picks the next free number)."""
+        if self.resume_from is None:
+            run = layout.claim_run_folder(self.log_folder, self.algo, self.env_name, self.uuid_str)
+            self.save_path = str(run)
+            self.params_path = f"{self.save_path}/{self.env_name}"
+            if self.plan.tensorboard_root is not None and not self.optimize_hyperparameters:
+                self.tensorboard_dir = layout.claim_tensorboard_dir(
+                    self.plan.tensorboard_root, self.env_name, self.plan.algo_cls.__name__
+                )
+        super().create_log_folder()
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         """rl-zoo3's, on the plan's checked hyperparameters (the YAML was read once, by the plan)."""

@@ -283,7 +283,8 @@ def test_resume_names_a_damaged_checkpoint_and_falls_back_on_request(tmp_path):
     run_dir = tmp_path / "logs" / "td3_alix" / "pixel-reach_1"
     newest = list_checkpoints(run_dir / "checkpoints")[-1]
     _damage(newest / "model.zip", "truncated")
-    resume = [sys.executable, str(ROOT / "train.py"), "--resume", str(run_dir), "--no-progress"]
+    # the run finished: --force resumes it all the same
+    resume = [sys.executable, str(ROOT / "train.py"), "--resume", str(run_dir), "--force", "--no-progress"]
     failed = subprocess.run(resume, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=600)
     assert failed.returncode != 0
     assert f"checkpoint file {newest / 'model.zip'} is truncated" in failed.stderr

@@ -30,6 +30,7 @@ from sb3_alix.agent_setup import (
 from sb3_alix.buffers import PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
 from sb3_alix.layers import regularization
+from sb3_alix.saving import AtomicSave
 
 
 def _merge_policy_kwarg(policy_kwargs: dict[str, Any], key: str, value: Any) -> None:
@@ -38,7 +39,7 @@ def _merge_policy_kwarg(policy_kwargs: dict[str, Any], key: str, value: Any) -> 
     policy_kwargs[key] = value
 
 
-class DQNALIX(OffPolicyAlgorithm):
+class DQNALIX(AtomicSave, OffPolicyAlgorithm):
     """DER with an A-LIX encoder (Cetin et al. 2022, appendix D table 7), in agent steps (1 = 4 frames).
 
     :param learning_rate: Adam lr (1e-4).

@@ -2,7 +2,7 @@
 
 A train.py run (rl-zoo3's layout)::
 
-    <log folder>/<algo>/<env>_<N>/        the run folder (N: 1 + the highest N already there)
+    <log folder>/<algo>/<env>_<N>/        the run folder (N: 1 + the highest N already there, claimed)
         <env>.zip                         the final model (written only when the run finishes)
         evaluations.npz                   EvalCallback's history
         train_args.json                   train.py's arguments, for ``--resume``
@@ -25,6 +25,8 @@ import os
 import re
 from pathlib import Path
 from typing import Any
+
+from sb3_alix.saving import atomic_write
 
 TRAIN_ARGS = "train_args.json"
 EVALUATIONS = "evaluations.npz"
@@ -66,12 +68,32 @@ def default_tensorboard_root(log_folder: str | Path) -> Path:
     return Path(log_folder, TENSORBOARD_DIR)
 
 
-def tensorboard_dir(root: str | Path, env: str, name: str) -> Path:
-    """A new run's TensorBoard folder ``<root>/<env>/<name>_<k>`` (SB3's numbering, next free ``k``)."""
+def claim_numbered(parent: str | Path, name: str, suffix: str = "") -> Path:
+    """Create and return ``<parent>/<name>_<k><suffix>`` for the first ``k`` above the highest there (SB3's
+    numbering); the ``mkdir`` claims it, so runs started at once never share one."""
     from stable_baselines3.common.utils import get_latest_run_id
 
-    parent = Path(root, env)
-    return parent / f"{name}_{get_latest_run_id(str(parent), name) + 1}"
+    parent = Path(parent)
+    parent.mkdir(parents=True, exist_ok=True)
+    k = get_latest_run_id(str(parent), name) + 1
+    while True:
+        folder = parent / f"{name}_{k}{suffix}"
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            k += 1
+            continue
+        return folder
+
+
+def claim_run_folder(log_folder: str | Path, algo: str, env: str, suffix: str = "") -> Path:
+    """A new run's folder ``<log folder>/<algo>/<env>_<N><suffix>``, created (:func:`claim_numbered`)."""
+    return claim_numbered(Path(log_folder, algo), env, suffix)
+
+
+def claim_tensorboard_dir(root: str | Path, env: str, name: str) -> Path:
+    """A new run's TensorBoard folder ``<root>/<env>/<name>_<k>``, created (:func:`claim_numbered`)."""
+    return claim_numbered(Path(root, env), name)
 
 
 def write_train_args(run: str | Path, argv: list[str], tensorboard: Path | None) -> None:
@@ -83,7 +105,8 @@ def write_train_args(run: str | Path, argv: list[str], tensorboard: Path | None)
         "run_folder": str(Path(run).resolve()),
         "tensorboard": None if tensorboard is None else str(Path(tensorboard).resolve()),
     }
-    Path(run, TRAIN_ARGS).write_text(json.dumps(record, indent=1))
+    with atomic_write(Path(run, TRAIN_ARGS)) as file:
+        file.write(json.dumps(record, indent=1).encode())
 
 
 def read_train_args(run: str | Path) -> dict[str, Any]:

@@ -27,11 +27,12 @@ from sb3_alix.agent_setup import (
     with_encoder_options,
 )
 from sb3_alix.layers import regularization
+from sb3_alix.saving import AtomicSave
 from sb3_alix.schedules import parse_schedule
 from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action, preset_choices
 
 
-class TD3ALIX(OffPolicyAlgorithm):
+class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
     """DrQ-v2's DDPG with n-step returns and an A-LIX encoder (Cetin et al. 2022, appendix D table 6).
 
     Defaults are the paper's DMC medium settings in SB3 units (agent steps; 1 step = 2 frames).
