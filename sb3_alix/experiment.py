@@ -71,7 +71,7 @@ class ResumableExperimentManager(ExperimentManager):
             plan.eval_episodes,
             args.save_freq,
             None,  # hyperparameters: plan.hyperparams, see read_hyperparameters()
-            args.env_kwargs,
+            plan.env_kwargs,
             plan.eval_env_kwargs,
             args.trained_agent,
             args.optimize_hyperparameters,
@@ -88,7 +88,7 @@ class ResumableExperimentManager(ExperimentManager):
             truncate_last_trajectory=args.truncate_last_trajectory,
             uuid_str=self.uuid_str,
             seed=args.seed,
-            log_interval=args.log_interval,
+            log_interval=plan.log_interval,
             save_replay_buffer=args.save_replay_buffer,
             verbose=args.verbose,
             vec_env_type=args.vec_env,
@@ -133,10 +133,6 @@ class ResumableExperimentManager(ExperimentManager):
             print("Loading from Optuna study...")
             hyperparams.update(self.load_trial(self.storage, self.study_name, self.trial_id))
             hyperparams = check_hyperparameters(self.plan.algo_cls, hyperparams, self.plan.args.n_timesteps)
-        if "env_kwargs" in hyperparams and self.env_kwargs:  # the command line's env kwargs win
-            hyperparams["env_kwargs"] = self.env_kwargs
-            if self._eval_env_kwargs_args is None:
-                self.eval_env_kwargs = hyperparams["env_kwargs"]
         saved_hyperparams = OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
         pprint(saved_hyperparams)
         return hyperparams, saved_hyperparams
