@@ -167,6 +167,26 @@ def action_space_type(env_id: str) -> type[gym.spaces.Space] | None:
     return gym.spaces.Box if env_id in _DMC_KWARGS else None
 
 
+def observation_shape(env_id: str, env_kwargs: dict | None = None) -> tuple[int, int, int] | None:
+    """The ``(channels, H, W)`` observation shape ``gym.make(env_id, **env_kwargs)`` will have, known
+    without building it (its constructor's defaults for the kwargs not given); ``None``: not ours.
+    A test checks it against the built envs."""
+    import inspect
+
+    from gymnasium.envs.registration import load_env_creator
+
+    if env_id not in _DMC_KWARGS and env_id not in _FIXTURE_KWARGS and env_id not in _ATARI_KWARGS:
+        return None
+    creator = load_env_creator(gym.spec(env_id).entry_point)
+    function = creator.__init__ if isinstance(creator, type) else creator
+    defaults = {n: p.default for n, p in inspect.signature(function).parameters.items()}
+    kw = {**defaults, **(env_kwargs or {})}
+    if env_id in _ATARI_KWARGS:  # grayscale frames
+        return (kw["frame_stack"], kw["screen_size"], kw["screen_size"])
+    channels = 1 if env_id in _FIXTURE_KWARGS and kw["grayscale"] else 3
+    return (channels * kw["frame_stack"], kw["image_size"], kw["image_size"])
+
+
 def register_envs() -> None:
     """Register every sb3_alix id with gymnasium; ids already registered are left as they are."""
     entries = [(env_id, "sb3_alix.envs.dmc:DMCPixelEnv", kw) for env_id, kw in _DMC_KWARGS.items()]
