@@ -339,19 +339,45 @@ def test_fixture_passes_sb3_checker():
             sb3_check_env(gym.make(env_id).unwrapped, warn=True)
 
 
-@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is not None, reason="OSMesa is installed here")
-def test_missing_gl_backend_names_mujoco_gl_first():
-    """With MUJOCO_GL=osmesa and no OSMesa library, the error names the backend and the fix, not
-    dm_control's later 'cannot schedule new futures after shutdown'."""
+def _reset_cheetah_with(renderer_env: dict[str, str]) -> subprocess.CompletedProcess:
+    """``gym.make('dmc-cheetah-run').reset()`` in a fresh process with ``renderer_env`` set."""
     code = "import gymnasium as gym, sb3_alix; gym.make('dmc-cheetah-run').reset(seed=0)"
     # dm_control sets PYOPENGL_PLATFORM in this process once it has rendered: the child picks its own
-    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"} | {"MUJOCO_GL": "osmesa"}
-    result = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
-    )
+    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"} | renderer_env
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is not None, reason="OSMesa is installed here")
+def test_missing_osmesa_ends_with_our_message():
+    """With MUJOCO_GL=osmesa and no OSMesa library the context fails on dm_control's render thread; the
+    last line is our message naming the backend and the fix, not dm_control's exit-time 'cannot schedule
+    new futures after shutdown' traceback of the half-built context."""
+    result = _reset_cheetah_with({"MUJOCO_GL": "osmesa"})
     assert result.returncode != 0
-    errors = [line for line in result.stderr.splitlines() if line.startswith(("RuntimeError", "OpenGL"))]
-    assert errors[0].startswith(
-        "RuntimeError: MuJoCo could not create an OpenGL context with MUJOCO_GL='osmesa'"
+    last = result.stderr.splitlines()[-1]
+    assert last.startswith(
+        "RuntimeError: MuJoCo could not create an OpenGL context with MUJOCO_GL='osmesa' (NullFunctionError: "
     )
-    assert "MUJOCO_GL=egl" in errors[0]
+    assert "OSMesaCreateContextExt" in last
+    assert last.endswith("); use MUJOCO_GL=egl (headless) or install OSMesa (Debian package libosmesa6)")
+    assert "Exception ignored" not in result.stderr
+
+
+def test_missing_glfw_library_ends_with_our_message():
+    """A GLFW library that cannot be loaded (PYGLFW_LIBRARY, pyGLFW's choice of library, names no file)
+    fails on import, where dm_control re-raises it as a bare ``ImportError``."""
+    result = _reset_cheetah_with({"MUJOCO_GL": "glfw", "PYGLFW_LIBRARY": "/nonexistent/libglfw.so.3"})
+    assert result.returncode != 0
+    assert result.stderr.splitlines()[-1] == (
+        "ImportError: MuJoCo could not load its renderer with MUJOCO_GL='glfw' (ImportError: Failed to load "
+        "GLFW3 shared library.); GLFW renders through a window: it needs the GLFW library and a display "
+        "(DISPLAY); headless, use MUJOCO_GL=egl"
+    )
+
+
+def test_glfw_without_display_ends_with_our_message():
+    result = _reset_cheetah_with({"MUJOCO_GL": "glfw", "DISPLAY": "", "WAYLAND_DISPLAY": ""})
+    assert result.returncode != 0
+    last = result.stderr.splitlines()[-1]
+    assert last.startswith("RuntimeError: MuJoCo could not create an OpenGL context with MUJOCO_GL='glfw' (")
+    assert last.endswith("it needs the GLFW library and a display (DISPLAY); headless, use MUJOCO_GL=egl")

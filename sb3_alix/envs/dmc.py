@@ -1,7 +1,9 @@
 """DeepMind Control tasks from pixels, with the DrQ-v2 / A-LIX conventions, as a gymnasium env.
 
 Written directly on dm_control (no shimmy). This module imports dm_control, so it is loaded by
-``gym.make`` only; ``sb3_alix`` sets ``MUJOCO_GL=egl`` as a default before that happens.
+``gym.make`` only; ``sb3_alix`` sets ``MUJOCO_GL=egl`` as a default before that happens. A ``MUJOCO_GL``
+renderer that cannot be loaded (on import) or cannot create its OpenGL context (on the first reset) ends
+in one line naming ``MUJOCO_GL`` and the fix (:func:`gl_failure`).
 """
 
 from __future__ import annotations
@@ -18,11 +20,36 @@ import dm_env
 import gymnasium as gym
 import numpy as np
 from absl import logging as absl_logging
-from dm_control import suite
-from dm_control.mujoco import engine
-from dm_control.rl import control
 
 from sb3_alix.envs.registration import REACH_DUPLO, SelfTruncatingMixin
+
+# What to do when MuJoCo's renderer fails, per MUJOCO_GL value (others: GL_FIX_DEFAULT).
+GL_FIXES: dict[str, str] = {
+    "egl": "EGL needs libEGL with a GPU driver or Mesa (Debian packages libegl1, libgl1-mesa-dri); "
+    "or use MUJOCO_GL=osmesa (Debian package libosmesa6)",
+    "osmesa": "use MUJOCO_GL=egl (headless) or install OSMesa (Debian package libosmesa6)",
+    "glfw": "GLFW renders through a window: it needs the GLFW library and a display (DISPLAY); "
+    "headless, use MUJOCO_GL=egl",
+}
+GL_FIX_DEFAULT = "use MUJOCO_GL=egl (headless)"
+
+
+def gl_failure(failed: str, error: BaseException) -> str:
+    """One line: MuJoCo ``failed`` with this ``MUJOCO_GL`` because of ``error``, and the fix."""
+    backend = os.environ.get("MUJOCO_GL", "")
+    cause = error.__cause__ or error  # dm_control re-raises some import errors bare, from their cause
+    reason = " ".join(str(cause).split())
+    fix = GL_FIXES.get(backend, GL_FIX_DEFAULT)
+    return f"MuJoCo could not {failed} with MUJOCO_GL={backend!r} ({type(cause).__name__}: {reason}); {fix}"
+
+
+try:  # dm_control loads MUJOCO_GL's renderer on import: a missing library fails here
+    from dm_control import _render  # noqa: F401
+except ImportError as error:
+    raise ImportError(gl_failure("load its renderer", error)) from None
+from dm_control import suite  # noqa: E402
+from dm_control.mujoco import engine  # noqa: E402
+from dm_control.rl import control  # noqa: E402
 
 # Shadows and reflections off: ~4-5x faster software (EGL on CPU) rendering of 84x84 frames; on
 # cheetah the pixels differ by < 1/255 on average (reach_duplo's shadows are larger: ~12/255).
@@ -65,6 +92,24 @@ def _load_reach_duplo(time_limit: float) -> dm_env.Environment:
     task = reach.reach_duplo_vision()
     task.observables["front_close"].enabled = False
     return composer.Environment(task, time_limit=time_limit)
+
+
+def _release_gl_contexts(error: BaseException) -> None:
+    """Release the OpenGL contexts a failed camera creation left in ``error``'s frames. Left alone, each
+    frees itself at exit on its render thread (OSMesa's is a thread pool, shut down by then), printing
+    dm_control's traceback after our message. One whose backend fails to free it (its creation failed:
+    nothing to free) just gives its render thread back."""
+    from dm_control._render.base import ContextBase
+
+    contexts, frame = {}, error.__traceback__
+    while frame is not None:
+        contexts.update((id(v), v) for v in frame.tb_frame.f_locals.values() if isinstance(v, ContextBase))
+        frame = frame.tb_next
+    for context in contexts.values():
+        try:
+            context._free_unconditionally()
+        except Exception:  # noqa: BLE001  (the backend's own failure, already reported)
+            context._render_executor.terminate()
 
 
 class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
@@ -170,12 +215,8 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         try:
             return engine.Camera(self._env.physics, self.image_size, self.image_size, self.camera_id)
         except Exception as error:  # dm_control raises OpenGL/EGL/ctypes errors of several kinds
-            backend = os.environ.get("MUJOCO_GL")
-            raise RuntimeError(
-                f"MuJoCo could not create an OpenGL context with MUJOCO_GL={backend!r} "
-                f"({type(error).__name__}: {error}); use MUJOCO_GL=egl (headless) or install that "
-                f"backend's library (osmesa: Debian package libosmesa6)"
-            ) from None
+            _release_gl_contexts(error)
+            raise RuntimeError(gl_failure("create an OpenGL context", error)) from None
 
     def _render_frame(self) -> np.ndarray:
         image = self._camera.render(render_flag_overrides=self._render_flags)
