@@ -14,7 +14,11 @@ script, with these differences:
   envs have no window of their own);
 * ``atari100k-*`` games are played whole with raw rewards (:data:`sb3_alix.envs.atari.EVAL_KWARGS`),
   so the printed episode reward is the game's score;
-* bad inputs (unknown env id, no such run or model) stop with one line instead of a traceback.
+* the model zip's algorithm is checked against ``--algo`` before any env is built (its ``data`` records
+  the policy class and the encoder's regulariser, which tell our algorithm classes apart);
+* bad inputs (unknown env id, ``--algo`` not the zip's, ``-n`` or ``--n-envs`` below 1, no such run,
+  model or zip) stop with one line and exit status 2 instead of a traceback (or, under rl-zoo3's
+  default ``-f``, a Hugging Face Hub download).
 
 ``--load-checkpoint N`` loads rl-zoo3's ``rl_model_N_steps.zip`` (written with ``--save-freq``).
 On a machine with no display pass ``--no-render`` (episode rewards are still printed), or record a
@@ -23,10 +27,13 @@ video with ``python -m sb3_alix.record_video`` (same arguments).
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import runpy
 import sys
 import zipfile
+from collections.abc import Callable
 from typing import Any
 from unittest import mock
 
@@ -39,6 +46,64 @@ from sb3_alix.envs.registration import ATARI100K_TASKS, check_env_id
 from sb3_alix.zoo import ALGORITHMS, register_with_rl_zoo
 
 
+class InputError(Exception):
+    """A bad command-line input. Not a ``ValueError``: rl-zoo3's ``enjoy`` answers one raised while it
+    looks for the model under its default ``-f`` (``rl-trained-agents``) with a Hugging Face Hub download."""
+
+
+def saved_data(path: str, *keys: str) -> dict[str, Any]:
+    """``keys`` of the ``data`` an SB3 model zip holds (the model's attributes, no weights), deserialized."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError) as error:
+        raise InputError(f"{path} is not a model saved by Stable-Baselines3 ({error})") from None
+    return json_to_data(json.dumps({key: data[key] for key in keys if key in data}))
+
+
+def check_saved_algorithm(path: str, algo: str) -> None:
+    """``--algo`` is the key of the algorithm that saved the model at ``path``: read from its zip (the
+    policy class and the encoder's regulariser; our classes differ in nothing else by default)."""
+    data = saved_data(path, "policy_class", "policy_kwargs")
+    policy = data.get("policy_class")
+    regularizer = (data.get("policy_kwargs") or {}).get("encoder_kwargs", {}).get("regularizer")
+
+    def saves(cls: type[BaseAlgorithm]) -> bool:
+        base = cls.policy_aliases["CnnPolicy"]
+        return (
+            isinstance(policy, type) and issubclass(policy, base) and regularizer == cls.default_regularizer
+        )
+
+    def described(cls: type[BaseAlgorithm]) -> str:
+        policy_name = cls.policy_aliases["CnnPolicy"].__name__
+        return f"{cls.__name__}: {policy_name}, regularizer {cls.default_regularizer!r}"
+
+    if saves(ALGORITHMS[algo]):
+        return
+    savers = [key for key, cls in ALGORITHMS.items() if saves(cls)]
+    policy_name = getattr(policy, "__name__", policy)
+    saver = (
+        f"{savers[0]} ({described(ALGORITHMS[savers[0]])})"
+        if savers
+        else f"none of sb3_alix's algorithms ({policy_name}, regularizer {regularizer!r})"
+    )
+    raise InputError(
+        f"--algo {algo}: {path} was saved by {saver}, not by {algo} ({described(ALGORITHMS[algo])})"
+        + (f"; use --algo {savers[0]}" if savers else "")
+    )
+
+
+def check_options(options: argparse.Namespace) -> None:
+    """The rl-zoo3 options it would take without a word (``-n 0`` plays nothing)."""
+    for flag, value in (("-n/--n-timesteps", options.n_timesteps), ("--n-envs", options.n_envs)):
+        if value < 1:
+            raise InputError(f"{flag} must be >= 1, got {value}")
+    if options.exp_id < -1:
+        raise InputError(
+            f"--exp-id must be -1 (no run folder), 0 (the latest run) or a run number >= 1, got {options.exp_id}"
+        )
+
+
 class InferenceLoader:
     """Stands for an algorithm class in rl-zoo3's ``ALGOS`` while a model is watched: ``load`` gives
     the model the smallest replay buffer its buffer class accepts (more slots per env than frames per
@@ -48,8 +113,7 @@ class InferenceLoader:
         self.algo_cls = algo_cls
 
     def load(self, path: str, env: Any = None, **kwargs: Any) -> BaseAlgorithm:
-        with zipfile.ZipFile(path) as archive:
-            data = json_to_data(archive.read("data").decode(), custom_objects=kwargs.get("custom_objects"))
+        data = saved_data(path, "n_envs", "replay_buffer_kwargs")
         n_envs = data["n_envs"] if env is None else env.num_envs
         frame_stack = data.get("replay_buffer_kwargs", {}).get("frame_stack", 0)
         return self.algo_cls.load(path, env=env, **{"buffer_size": n_envs * (frame_stack + 1), **kwargs})
@@ -64,18 +128,31 @@ def run_zoo_script(module: str, argv: list[str], prog: str) -> None:
     from rl_zoo3 import utils
 
     create_test_env, get_model_path = utils.create_test_env, utils.get_model_path
+    parse_args = argparse.ArgumentParser.parse_args
+
+    def checked_options(parser: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> argparse.Namespace:
+        options = parse_args(parser, *args, **kwargs)
+        check_options(options)
+        return options
 
     def model_path(exp_id: int, folder: str, algo: str, env_name: Any, *args: Any) -> tuple[str, str, str]:
-        check_env_id(env_name.gym_id)
+        try:
+            check_env_id(env_name.gym_id)
+        except ValueError as error:
+            raise InputError(error) from None
         if exp_id == 0 and utils.get_latest_run_id(os.path.join(folder, algo), env_name) == 0:
-            raise ValueError(
+            raise InputError(
                 f"no run of {algo} on {env_name} in {os.path.join(folder, algo)} (-f/--folder: the log folder "
                 f"given to train.py; train one with: python train.py --algo {algo} --env {env_name} -f {folder})"
             )
         try:
-            return get_model_path(exp_id, folder, algo, env_name, *args)
+            paths = get_model_path(exp_id, folder, algo, env_name, *args)
         except AssertionError as error:  # rl-zoo3 asserts that the run folder exists
-            raise ValueError(f"{error} (--exp-id {exp_id}, -f {folder})") from None
+            raise InputError(f"{error} (--exp-id {exp_id}, -f {folder})") from None
+        except ValueError as error:  # no such model (--load-best, --load-checkpoint)
+            raise InputError(error) from None
+        check_saved_algorithm(paths[1], algo)
+        return paths
 
     def test_env(
         env_id: str, *args: Any, should_render: bool = True, env_kwargs: dict | None = None, **kwargs
@@ -89,6 +166,7 @@ def run_zoo_script(module: str, argv: list[str], prog: str) -> None:
 
     loaders = {key: InferenceLoader(cls) for key, cls in ALGORITHMS.items()}
     with (
+        mock.patch.object(argparse.ArgumentParser, "parse_args", checked_options),
         mock.patch.dict(utils.ALGOS, loaders),
         mock.patch.object(utils, "get_model_path", model_path),
         mock.patch.object(utils, "create_test_env", test_env),
@@ -109,15 +187,22 @@ def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     wants_window = not {"--no-render", "-h", "--help"} & set(argv)
     if wants_window and not has_display():
-        raise ValueError(
+        raise InputError(
             "no display to show the agent on (DISPLAY is unset): pass --no-render, or record a video with "
             "python -m sb3_alix.record_video and the same arguments"
         )
     run_zoo_script("rl_zoo3.enjoy", argv, "sb3_alix.enjoy")
 
 
-if __name__ == "__main__":
+def command_line(main: Callable[[], None], prog: str) -> None:
+    """Run ``main`` as the command ``prog``: a bad input (or a value an env refuses) ends it with one line
+    and exit status 2."""
     try:
         main()
-    except ValueError as error:
-        sys.exit(f"sb3_alix.enjoy: error: {error}")
+    except (InputError, ValueError) as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    command_line(main, "sb3_alix.enjoy")

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import sys
 
-from sb3_alix.enjoy import run_zoo_script
+from sb3_alix.enjoy import command_line, run_zoo_script
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -25,7 +25,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except ValueError as error:
-        sys.exit(f"sb3_alix.record_video: error: {error}")
+    command_line(main, "sb3_alix.record_video")

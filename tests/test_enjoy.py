@@ -8,6 +8,7 @@ import logging
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -18,6 +19,7 @@ import torch
 
 import sb3_alix  # noqa: F401  (env ids)
 from sb3_alix import enjoy, record_video
+from sb3_alix.dqn_alix import DQNALIX
 from sb3_alix.envs.dmc import SETTOTALMASS_WARNING
 from sb3_alix.zoo import ALGORITHMS
 
@@ -97,6 +99,19 @@ def test_models_load_with_the_smallest_replay_buffer(tmp_path):
     )
 
 
+def unsaved_model(path: Path, algo: str, env_id: str | None = None) -> Path:
+    """An untrained model of ``algo`` on ``env_id`` (default: a fixture env of its family) saved at ``path``."""
+    if env_id is not None:
+        env = gym.make(env_id)
+    elif issubclass(ALGORITHMS[algo], DQNALIX):
+        env = gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4)  # DQNALIX stacks 4 frames
+    else:
+        env = gym.make("pixel-reach")
+    ALGORITHMS[algo]("CnnPolicy", env, seed=0, **TINY).save(path)
+    env.close()
+    return path
+
+
 @pytest.mark.parametrize(
     ("argv", "match"),
     [
@@ -110,14 +125,109 @@ def test_models_load_with_the_smallest_replay_buffer(tmp_path):
             "dmc-cheetah-run_3 folder was not found",
         ),
         (["--env", "dmc-cheetah-run"], "no display to show the agent on"),
+        (["--env", "dmc-cheetah-run", "--no-render", "-n", "0"], "^-n/--n-timesteps must be >= 1, got 0$"),
+        (["--env", "dmc-cheetah-run", "--no-render", "--n-envs", "0"], "^--n-envs must be >= 1, got 0$"),
+        (
+            ["--env", "dmc-cheetah-run", "--no-render", "--exp-id", "-2"],
+            r"^--exp-id must be -1 \(no run folder\), 0 \(the latest run\) or a run number >= 1, got -2$",
+        ),
+        (
+            ["--env", "dmc-cheetah-run", "--no-render", "--load-best"],
+            "No model found for td3_alix on dmc-cheetah-run, path: .*best_model.zip",
+        ),
     ],
 )
 def test_enjoy_refuses_bad_input_in_one_line(argv, match, tmp_path, monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     (tmp_path / "td3_alix" / "dmc-cheetah-run_1").mkdir(parents=True)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(enjoy.InputError, match=match):
         enjoy.main(["--algo", "td3_alix", "-f", str(tmp_path), *argv])
+
+
+def test_no_hub_download_under_rl_zoo3_default_folder(tmp_path, monkeypatch, capsys):
+    """rl-zoo3's enjoy answers a missing run under its default -f with a Hugging Face Hub download
+    (of ``sb3/td3_alix-dmc-cheetah-run``); ours names the run to train."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(
+        enjoy.InputError, match="^no run of td3_alix on dmc-cheetah-run in rl-trained-agents/"
+    ):
+        enjoy.main(["--algo", "td3_alix", "--env", "dmc-cheetah-run", "--no-render"])
+    assert "huggingface" not in capsys.readouterr().out.lower()
+
+
+def test_algo_is_checked_against_the_zip(tmp_path):
+    """Every key accepts its own zip and refuses the others', naming the key that saved it."""
+    zips = {algo: unsaved_model(tmp_path / f"{algo}.zip", algo) for algo in ALGORITHMS}
+    for saved, path in zips.items():
+        for asked in ALGORITHMS:
+            if asked == saved:
+                enjoy.check_saved_algorithm(str(path), asked)
+                continue
+            with pytest.raises(enjoy.InputError) as refused:
+                enjoy.check_saved_algorithm(str(path), asked)
+            cls, asked_cls = ALGORITHMS[saved], ALGORITHMS[asked]
+            assert str(refused.value) == (
+                f"--algo {asked}: {path} was saved by {saved} ({cls.__name__}: "
+                f"{cls.policy_aliases['CnnPolicy'].__name__}, regularizer {cls.default_regularizer!r}), "
+                f"not by {asked} ({asked_cls.__name__}: {asked_cls.policy_aliases['CnnPolicy'].__name__}, "
+                f"regularizer {asked_cls.default_regularizer!r}); use --algo {saved}"
+            )
+
+
+def test_zips_not_of_our_algorithms_are_refused_in_one_line(tmp_path):
+    from stable_baselines3 import PPO
+
+    PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=64).save(tmp_path / "ppo.zip")
+    with pytest.raises(enjoy.InputError) as refused:
+        enjoy.check_saved_algorithm(str(tmp_path / "ppo.zip"), "td3_alix")
+    assert str(refused.value) == (
+        f"--algo td3_alix: {tmp_path / 'ppo.zip'} was saved by none of sb3_alix's algorithms "
+        "(ActorCriticPolicy, regularizer None), not by td3_alix (TD3ALIX: TD3ALIXPolicy, regularizer 'alix')"
+    )
+    (tmp_path / "text.zip").write_text("not a zip")
+    with pytest.raises(enjoy.InputError, match="text.zip is not a model saved by Stable-Baselines3 "):
+        enjoy.check_saved_algorithm(str(tmp_path / "text.zip"), "td3_alix")
+    with zipfile.ZipFile(tmp_path / "empty.zip", "w") as archive:
+        archive.writestr("other", "")
+    with pytest.raises(enjoy.InputError, match="empty.zip is not a model saved by Stable-Baselines3 "):
+        enjoy.check_saved_algorithm(str(tmp_path / "empty.zip"), "td3_alix")
+
+
+# the command run as ``python -m``, reporting at exit whether it imported dm_control (a DMC env's module)
+REPORTS_DM_CONTROL = (
+    "import atexit, runpy, sys; "
+    "atexit.register(lambda: print('dm_control imported:', 'dm_control' in sys.modules)); "
+    "sys.argv = sys.argv[1:]; runpy.run_module(sys.argv[0], run_name='__main__', alter_sys=True)"
+)
+
+
+@pytest.mark.parametrize(
+    ("command", "algo"), [("sb3_alix.enjoy", "td3_noaug"), ("sb3_alix.record_video", "dqn_alix")]
+)
+def test_zip_of_another_algorithm_stops_before_any_env(command, algo, tmp_path):
+    """A td3_alix run copied under another key: one line naming --algo, the value and the zip's
+    algorithm, exit status 2, and no env built (dm_control, which a dmc-* env imports, never loaded)."""
+    run = tmp_path / "logs" / algo / "dmc-cheetah-run_1"
+    run.mkdir(parents=True)
+    unsaved_model(run / "dmc-cheetah-run.zip", "td3_alix", "dmc-cheetah-run")  # built, never reset: no GL
+    result = subprocess.run(
+        [sys.executable, "-c", REPORTS_DM_CONTROL, command, "--algo", algo, "--env", "dmc-cheetah-run"]
+        + ["-f", "logs", "-n", "5", "--no-render"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 2, result.stderr
+    target = ALGORITHMS[algo]
+    assert result.stderr.splitlines() == [
+        f"{command}: error: --algo {algo}: logs/{algo}/dmc-cheetah-run_1/dmc-cheetah-run.zip was saved by "
+        f"td3_alix (TD3ALIX: TD3ALIXPolicy, regularizer 'alix'), not by {algo} ({target.__name__}: "
+        f"{target.policy_aliases['CnnPolicy'].__name__}, regularizer {target.default_regularizer!r}); "
+        "use --algo td3_alix"
+    ]
+    assert result.stdout.splitlines()[-1] == "dm_control imported: False"
 
 
 def test_command_line_error_is_one_line(tmp_path):
@@ -128,7 +238,7 @@ def test_command_line_error_is_one_line(tmp_path):
         text=True,
         timeout=300,
     )
-    assert result.returncode == 1
+    assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
         "sb3_alix.record_video: error: no run of td3_alix on dmc-cheetah-run in rl-trained-agents/td3_alix "
         "(-f/--folder: the log folder given to train.py; train one with: python train.py --algo td3_alix "
