@@ -63,12 +63,15 @@ def saved_data(path: str, *keys: str) -> dict[str, Any]:
 
 def check_saved_algorithm(path: str, algo: str) -> None:
     """``--algo`` is the key of the algorithm that saved the model at ``path``: read from its zip (the
-    policy class and the encoder's regulariser; our classes differ in nothing else by default)."""
-    data = saved_data(path, "policy_class", "policy_kwargs")
+    class that saved it, :class:`~sb3_alix.saving.AtomicSave`; in zips from before that was recorded, the
+    policy class and the encoder's regulariser: our classes differ in nothing else by default)."""
+    data = saved_data(path, "saved_by", "policy_class", "policy_kwargs")
     policy = data.get("policy_class")
     regularizer = (data.get("policy_kwargs") or {}).get("encoder_kwargs", {}).get("regularizer")
 
     def saves(cls: type[BaseAlgorithm]) -> bool:
+        if "saved_by" in data:
+            return data["saved_by"] == cls.__name__
         base = cls.policy_aliases["CnnPolicy"]
         return (
             isinstance(policy, type) and issubclass(policy, base) and regularizer == cls.default_regularizer

@@ -55,7 +55,8 @@ def _with_suffix(path: str | Path, suffix: str) -> Path:
 
 class AtomicSave:
     """Mixin for an SB3 algorithm: ``save`` and ``save_replay_buffer`` write paths atomically
-    (:func:`atomic_write`); buffers are written as SB3 writes them."""
+    (:func:`atomic_write`); buffers are written as SB3 writes them. A saved model records the class that
+    saved it (``saved_by`` in the zip's data: SB3 records only the policy's), which ``enjoy`` checks."""
 
     def save(
         self,
@@ -63,6 +64,7 @@ class AtomicSave:
         exclude: Iterable[str] | None = None,
         include: Iterable[str] | None = None,
     ) -> None:
+        self.saved_by = type(self).__name__
         if not isinstance(path, (str, pathlib.Path)):
             return super().save(path, exclude, include)
         with atomic_write(_with_suffix(path, "zip")) as file:

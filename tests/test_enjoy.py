@@ -175,6 +175,17 @@ def test_algo_is_checked_against_the_zip(tmp_path):
             )
 
 
+def test_the_zip_records_its_class_whatever_the_regularizer(tmp_path):
+    """A td3_noaug run with A-LIX switched on (``-params regularizer:"'alix'"``) plays as td3_noaug: the
+    zip names the class that saved it; zips from before that record use the policy and regulariser."""
+    env = gym.make("pixel-reach")
+    path = tmp_path / "noaug_alix.zip"
+    ALGORITHMS["td3_noaug"]("CnnPolicy", env, seed=0, regularizer="alix", **TINY).save(path)
+    enjoy.check_saved_algorithm(str(path), "td3_noaug")
+    with pytest.raises(enjoy.InputError, match="was saved by td3_noaug .*; use --algo td3_noaug"):
+        enjoy.check_saved_algorithm(str(path), "td3_alix")
+
+
 def test_zips_not_of_our_algorithms_are_refused_in_one_line(tmp_path):
     from stable_baselines3 import PPO
 
