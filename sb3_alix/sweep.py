@@ -156,8 +156,13 @@ def run_attempt(spec: RunSpec, out: Path, train_args: list[str], train_script: P
         ]
     mode = "w" if resume_from is None else "a"
     start = time.monotonic()
-    with open(folder / "train.log", mode) as stdout, open(folder / "train.err", mode) as stderr:
-        returncode = subprocess.run(cmd, stdout=stdout, stderr=stderr, cwd=folder).returncode
+    if resume_from is not None and layout.final_model(resume_from, spec.env).is_file():
+        # it finished but stopped before its marker (train.py refuses to resume a finished run)
+        print(f"{spec}: {resume_from} already finished; writing its completion marker")
+        returncode = 0
+    else:
+        with open(folder / "train.log", mode) as stdout, open(folder / "train.err", mode) as stderr:
+            returncode = subprocess.run(cmd, stdout=stdout, stderr=stderr, cwd=folder).returncode
     seconds = time.monotonic() - start
     zoo_dirs = layout.zoo_run_dirs(folder, spec.algo, spec.env)
     model = layout.final_model(zoo_dirs[0], spec.env) if len(zoo_dirs) == 1 else None

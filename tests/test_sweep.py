@@ -147,6 +147,12 @@ def test_an_attempt_that_left_checkpoints_is_resumed(tmp_path: Path, monkeypatch
     assert done.error == "", done.stderr_tail
     assert "at step 200 of 300" in (spec.folder(out) / "train.log").read_text()
     assert list(np.load(zoo_dir / "evaluations.npz")["timesteps"]) == [150, 300]
+    # finished, but stopped before its marker: marked without training again (train.py refuses)
+    (spec.folder(out) / sweep.MARKER).unlink()
+    model = (zoo_dir / "pixel-reach.zip").read_bytes()
+    again = sweep.run_attempt(spec, out, args, sweep.TRAIN_SCRIPT, 3)
+    assert again.error == "" and sweep.read_marker(spec, out)["attempt"] == 3
+    assert (zoo_dir / "pixel-reach.zip").read_bytes() == model
 
 
 @needs_ray
