@@ -1,9 +1,11 @@
 """Seeded golden values of the agents and the diagnostics callback (CPU, one torch thread).
 
-    python tests/golden/record.py          # rewrites tests/golden/golden.json
+    python tests/golden/record.py          # rewrites this CPU's values in tests/golden/golden.json
 
 Recorded from the code before a restructuring; ``tests/test_golden.py`` then checks the code after it
-gives the same values bitwise. Each case trains a small agent on a fixture task and stores the SHA-256
+gives the same values bitwise. torch's CPU kernels differ by instruction set (an AVX-512 and an AVX2
+machine give different last bits for the same convolution), so the values are kept per
+``torch.backends.cpu.get_cpu_capability()``, each set recorded from the same code. Each case trains a small agent on a fixture task and stores the SHA-256
 of every tensor of its policy ``state_dict`` (parameters, S and its Adam state) and of its optimizers,
 plus the diagnostics callback's scalars for TD3ALIX.
 """
@@ -111,6 +113,16 @@ def diagnostics_case() -> dict:
     return {"measurements": values, "digests": state_digests(model)}
 
 
+def capability() -> str:
+    """The CPU kernel family the values depend on (``AVX512``, ``AVX2``, ...)."""
+    return th.backends.cpu.get_cpu_capability()
+
+
+def load() -> dict[str, dict]:
+    """``{capability: {case: values}}``."""
+    return json.loads(GOLDEN.read_text()) if GOLDEN.is_file() else {}
+
+
 def record() -> dict:
     th.set_num_threads(1)
     out = {name: run_case(name) for name in CASES}
@@ -120,5 +132,5 @@ def record() -> dict:
 
 if __name__ == "__main__":
     results = record()
-    GOLDEN.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
-    print(f"wrote {GOLDEN} ({len(results)} cases)", file=sys.stderr)
+    GOLDEN.write_text(json.dumps({**load(), capability(): results}, indent=1, sort_keys=True) + "\n")
+    print(f"wrote {GOLDEN} ({len(results)} cases, {capability()})", file=sys.stderr)
