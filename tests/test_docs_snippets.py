@@ -94,9 +94,10 @@ BLOCKS = [block for page in PAGES for block in blocks_of(page)]
 # ------------------------------------------------------------------------------------------ shell
 TRAIN_TINY = {"-n": "32", "--eval-freq": "32", "--eval-episodes": "1", "--checkpoint-freq": "16"}
 PARAMS_TINY = {"learning_starts": "16", "batch_size": "8", "buffer_size": "200"}
+# one 500-step episode each of training and held-out data: the fixed batch needs completed episodes
 OFFLINE_TINY = (
-    "--agents alix --seeds 0 --transitions 64 --eval-steps 4 --improve-steps 4 --batch-size 8 --image-size 32"
-    " --workers 1"
+    "--agents alix --seeds 0 --transitions 500 --heldout-transitions 500 --fixed-batch 16 --eval-steps 4"
+    " --improve-steps 4 --batch-size 8 --image-size 32 --eval-episodes 1 --workers 1"
 )
 OPERATORS = {"&", ";", "&&", "||", "|"}
 
@@ -111,9 +112,24 @@ def _set_option(tokens: list[str], flag: str, value: str) -> list[str]:
 
 def _tiny_train_args(tokens: list[str]) -> list[str]:
     """train.py's arguments with the tiny budget (TRAIN_TINY: a checkpoint every 16 steps, so that a later
-    ``--resume`` has one; PARAMS_TINY); ``--resume`` keeps the resumed run's own arguments."""
+    ``--resume`` has one; PARAMS_TINY); ``--resume`` keeps the resumed run's own arguments, and a
+    checkpoint it names (``step_0000300000``) becomes the tiny run's first (``step_0000000016``)."""
     if "--resume" in tokens:
-        return tokens
+        first = f"step_{int(TRAIN_TINY['--checkpoint-freq']):010d}"
+        return [re.sub(r"step_\d{10}", first, t) for t in tokens]
+    return _tiny_budget(tokens)
+
+
+def _killed_first(tokens: list[str]) -> list[str]:
+    """The docs' ``--resume`` continues a run that was killed; the page's tiny run finished instead, so its
+    final model is removed first (train.py refuses to resume a finished run)."""
+    path = Path(tokens[tokens.index("--resume") + 1].strip("'\""))
+    run = path.parent.parent if re.fullmatch(r"step_\d{10}", path.name) else path
+    env = run.name.rsplit("_", 1)[0]
+    return ["rm", "-f", shlex.quote(str(run / f"{env}.zip")), "&&"]
+
+
+def _tiny_budget(tokens: list[str]) -> list[str]:
     for flag, value in TRAIN_TINY.items():
         tokens = _set_option(tokens, flag, value)
     if "-params" not in tokens:
@@ -156,6 +172,8 @@ def shell_command(line: str) -> str:
     elif "train.py" in text:
         at = next(i for i, t in enumerate(tokens) if t.endswith("train.py")) + 1
         tokens = tokens[:at] + _tiny_train_args(tokens[at:])
+        if "--resume" in tokens and "--force" not in tokens:
+            tokens = [*_killed_first(tokens), *tokens]
     elif "sb3_alix.sweep" in text:
         if "--" in tokens:
             at = tokens.index("--") + 1
@@ -320,7 +338,14 @@ def test_budget_rewrites():
         "python train.py --algo td3_alix --env pixel-reach -params tau:0.02 learning_starts:16 batch_size:8 "
         "buffer_size:200 -n 32 --eval-freq 32 --eval-episodes 1 --checkpoint-freq 16 &"
     )
-    assert shell_command("python train.py --resume logs/x_1") == "python train.py --resume logs/x_1"
+    assert (
+        shell_command("python train.py --resume logs/x_1")
+        == "rm -f logs/x_1/x.zip && python train.py --resume logs/x_1"
+    )
+    assert (
+        shell_command("python train.py --resume logs/a/x_1/checkpoints/step_0000300000")
+        == "rm -f logs/a/x_1/x.zip && python train.py --resume logs/a/x_1/checkpoints/step_0000000016"
+    )
     assert shell_command("make test  # the suite") == "make -n test"
     tiny = python_script(
         Block(REPO, 0, "python", "m = SAC('CnnPolicy', env, buffer_size=10**6)\nm.learn(100_000)")
