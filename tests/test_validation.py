@@ -111,6 +111,8 @@ CASES = [
      "unknown replay_buffer_kwargs.'n_step' for FrameStackNStepReplayBuffer (from -params); did you mean n_steps"),
     (["--algo", "dqn_alix", "--env", "pixel-reach-discrete", "-params", "replay_buffer_kwargs:dict(alpha=-1)"],
      "replay_buffer_kwargs.alpha = -1 (from -params): must be >= 0"),
+    # a replay whose frames alone do not fit in memory (was a MemoryError traceback after the envs)
+    (["-params", "buffer_size:10**9"], "buffer_size = 1000000000 (from -params): the replay needs at least 3072.0 GB"),
     # a device that is not there
     (["--device", "cdua"], "--device 'cdua': not a torch device; allowed: auto, cpu, cuda, cuda:N"),
     # kept from before: names, ids, files, action spaces

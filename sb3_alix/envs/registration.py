@@ -171,6 +171,18 @@ def observation_shape(env_id: str, env_kwargs: dict | None = None) -> tuple[int,
     """The ``(channels, H, W)`` observation shape ``gym.make(env_id, **env_kwargs)`` will have, known
     without building it (its constructor's defaults for the kwargs not given); ``None``: not ours.
     A test checks it against the built envs."""
+    parts = _frames_of(env_id, env_kwargs or {})
+    return None if parts is None else (parts[0] * parts[1], parts[2], parts[3])
+
+
+def frame_shape(env_id: str, env_kwargs: dict | None = None) -> tuple[int, int, int] | None:
+    """The ``(channels, H, W)`` of one frame of the stack (:func:`observation_shape`)."""
+    parts = _frames_of(env_id, env_kwargs or {})
+    return None if parts is None else parts[1:]
+
+
+def _frames_of(env_id: str, env_kwargs: dict) -> tuple[int, int, int, int] | None:
+    """``(frame_stack, channels, H, W)`` of an sb3_alix id's observations."""
     import inspect
 
     from gymnasium.envs.registration import load_env_creator
@@ -179,12 +191,11 @@ def observation_shape(env_id: str, env_kwargs: dict | None = None) -> tuple[int,
         return None
     creator = load_env_creator(gym.spec(env_id).entry_point)
     function = creator.__init__ if isinstance(creator, type) else creator
-    defaults = {n: p.default for n, p in inspect.signature(function).parameters.items()}
-    kw = {**defaults, **(env_kwargs or {})}
+    kw = {n: p.default for n, p in inspect.signature(function).parameters.items()} | env_kwargs
     if env_id in _ATARI_KWARGS:  # grayscale frames
-        return (kw["frame_stack"], kw["screen_size"], kw["screen_size"])
+        return (kw["frame_stack"], 1, kw["screen_size"], kw["screen_size"])
     channels = 1 if env_id in _FIXTURE_KWARGS and kw["grayscale"] else 3
-    return (channels * kw["frame_stack"], kw["image_size"], kw["image_size"])
+    return (kw["frame_stack"], channels, kw["image_size"], kw["image_size"])
 
 
 def register_envs() -> None:

@@ -30,6 +30,7 @@ from sb3_alix.runs.validation import (
     check_algo,
     check_env_kwargs,
     check_hyperparameters,
+    check_replay_memory,
 )
 from sb3_alix.zoo import ALGORITHMS, config_for, default_config, read_config
 
@@ -267,6 +268,10 @@ def prepare(args: argparse.Namespace) -> RunPlan:
         algo_cls, {**config, **demo, **overrides}, total_steps=args.n_timesteps, sources=sources
     )
     env_kwargs, eval_env_kwargs = env_kwargs_of(args, hyperparams.get("env_kwargs") or {}, sources)
+    where = (
+        f" ({sources['buffer_size']})" if "buffer_size" in sources else f" ({algo_cls.__name__}'s default)"
+    )
+    check_replay_memory(algo_cls, hyperparams, args.env, env_kwargs, where)
     hyperparams.pop("env_kwargs", None)
     if env_kwargs:
         hyperparams["env_kwargs"] = env_kwargs  # rl-zoo3 records it in config.yml

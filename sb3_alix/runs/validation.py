@@ -35,7 +35,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 
 from sb3_alix.buffers import FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer
-from sb3_alix.envs.registration import action_space_type
+from sb3_alix.envs.registration import action_space_type, frame_shape
 from sb3_alix.extractors import ARCHITECTURES, REGULARIZERS, ALIXCnn
 from sb3_alix.fast_path import PRECISIONS
 from sb3_alix.layers import PRESETS
@@ -474,6 +474,33 @@ def check_env_kwargs(
     if open_ended:
         kwargs = {k: v for k, v in kwargs.items() if k in allowed}
     _check_kwargs(creator, kwargs, env_id, where, f"{option}.", allowed)
+
+
+def check_replay_memory(
+    algo_cls: type[BaseAlgorithm],
+    hyperparams: dict[str, Any],
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    where: str,
+) -> None:
+    """``buffer_size`` must fit in the memory available now: the replay stores at least one frame per
+    transition (our frame replay; SB3's ``ReplayBuffer`` stores two whole observations), so a buffer whose
+    frames alone do not fit is refused before anything is built. Envs that are not ours are not checked."""
+    import math
+
+    import psutil
+
+    shape = frame_shape(env_id, env_kwargs)
+    buffer_size = {**_defaults(algo_cls), **hyperparams}.get("buffer_size")
+    if shape is None or buffer_size is None:
+        return
+    needed, available = buffer_size * math.prod(shape), psutil.virtual_memory().available
+    if needed > available:
+        raise ValueError(
+            f"buffer_size = {buffer_size}{where}: the replay needs at least {needed / 1e9:.1f} GB "
+            f"({buffer_size} frames of {shape} uint8) but {available / 1e9:.1f} GB are available; "
+            f"buffer_size must be <= {available // math.prod(shape)} here"
+        )
 
 
 def _defaults(algo_cls: type[BaseAlgorithm]) -> dict[str, Any]:
