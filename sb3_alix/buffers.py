@@ -24,7 +24,11 @@ once the ring has wrapped, the ``k`` oldest transitions of each env are never sa
 frames are gone), and the ring of ``S`` start frames always holds the start of every episode whose first
 transition is still stored when episodes have at least ``min_episode_length`` steps; with shorter episodes
 only the first ``k`` transitions of the oldest episodes become unsampleable. :meth:`sample` redraws
-unsampleable indices; :meth:`_get_samples` refuses them.
+unsampleable indices (a few rounds, then it draws from the exactly computed sampleable set, the same
+distribution, and raises ``ValueError`` if that is empty); :meth:`_get_samples` refuses them. A buffer
+with stored transitions may have none sampleable yet (``tail_windows=False`` and fewer than ``n``
+transitions of any episode, e.g. a loaded model refilling a fresh buffer): :meth:`can_sample` says when
+it has, cheaply, and our agents update only then (:func:`ready_to_sample`).
 
 N-step targets follow SB3's ``NStepReplayBuffer``: the window of slot ``i`` covers
 ``m = min(n, steps to the episode's end (inclusive), steps to the newest slot (inclusive))`` transitions;
@@ -60,6 +64,9 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
+
+REDRAW_ROUNDS = 8  # rejection rounds of sample() before it draws from the exact sampleable set
+RECENT_SLOTS = 64  # newest slots can_sample() checks before the whole buffer
 
 
 class PinnedBuffer:
@@ -388,18 +395,67 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         ends = (self.dones[window, envs] | self.timeouts[window, envs]).any(axis=-1)
         return valid & (following >= self.n_steps - 1) & ~ends
 
+    def can_sample(self) -> bool:
+        """Whether :meth:`sample` can draw: some stored transition is sampleable. Checks the newest
+        ``RECENT_SLOTS`` slots of every env (where a warm buffer's newest windows start), the whole buffer
+        only when none of them is sampleable (as while a fresh buffer refills); draws nothing."""
+        recent = (self.pos - 1 - np.arange(min(self.size(), RECENT_SLOTS))) % self.buffer_size
+        if self._sampleable_flat(recent).size:
+            return True
+        return self.size() > RECENT_SLOTS and self._sampleable_flat(np.arange(self.size())).size > 0
+
+    def _sampleable_flat(self, slots: np.ndarray) -> np.ndarray:
+        """Flat indices ``slot * n_envs + env`` (the layout of ``array[:size].ravel()``) of the sampleable
+        pairs among ``slots`` x all envs."""
+        flat = (slots[:, None] * self.n_envs + np.arange(self.n_envs)).ravel()
+        return flat[self.sampleable(*np.divmod(flat, self.n_envs))]
+
+    def _draw_sampleable(
+        self, count: int, weights: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``count`` ``(slot, env)`` pairs drawn among all sampleable ones, uniformly or in proportion to
+        the flat ``weights`` (one ``O(size * n_envs)`` pass); ``ValueError`` when there are none."""
+        flat = self._sampleable_flat(np.arange(self.size()))
+        if flat.size == 0:
+            raise self._nothing_sampleable()
+        if weights is None:
+            picks = np.random.randint(0, flat.size, size=count)
+        else:
+            cumulative = np.cumsum(weights[flat])
+            picks = np.searchsorted(
+                cumulative, np.random.uniform(0, cumulative[-1], size=count), side="right"
+            )
+        return np.divmod(flat[np.minimum(picks, flat.size - 1)], self.n_envs)
+
+    def _nothing_sampleable(self) -> ValueError:
+        """The error of sampling with no sampleable transition, naming the buffer's state."""
+        window = self.n_steps > 1 and not self.tail_windows
+        need = f"{self.n_steps} stored transitions of its episode" if window else "its frames stored"
+        return ValueError(
+            f"{type(self).__name__} has no sampleable transition: {self.size()} stored per env "
+            f"(n_envs={self.n_envs}, n_steps={self.n_steps}, tail_windows={self.tail_windows}) and one needs "
+            f"{need}; sample once can_sample() is True"
+        )
+
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """Sample ``batch_size`` transitions uniformly among the sampleable ones (numpy's global RNG,
-        drawing slots then envs like SB3, redrawing the few unsampleable draws)."""
+        drawing slots then envs like SB3, redrawing the few unsampleable draws, for at most
+        ``REDRAW_ROUNDS`` rounds); ``ValueError`` when none is sampleable (see :meth:`can_sample`)."""
         upper_bound = self.size()
+        if upper_bound == 0:
+            raise self._nothing_sampleable()
         batch_inds = np.random.randint(0, upper_bound, size=batch_size)
         env_indices = np.random.randint(0, self.n_envs, size=batch_size)
         redraw = ~self.sampleable(batch_inds, env_indices)
-        while redraw.any():
+        for _ in range(REDRAW_ROUNDS):
+            if not redraw.any():
+                break
             count = int(redraw.sum())
             batch_inds[redraw] = np.random.randint(0, upper_bound, size=count)
             env_indices[redraw] = np.random.randint(0, self.n_envs, size=count)
             redraw = ~self.sampleable(batch_inds, env_indices)
+        if redraw.any():
+            batch_inds[redraw], env_indices[redraw] = self._draw_sampleable(int(redraw.sum()))
         return self._get_samples(batch_inds, env=env, env_indices=env_indices)
 
     def _get_samples(
@@ -469,6 +525,15 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         return out
 
 
+def ready_to_sample(buffer: ReplayBuffer) -> bool:
+    """Whether ``buffer`` can serve a batch now: ours once a transition is sampleable
+    (:meth:`FrameStackNStepReplayBuffer.can_sample`), any other once it holds one (SB3's buffers
+    sample whatever they hold)."""
+    if isinstance(buffer, FrameStackNStepReplayBuffer):
+        return buffer.can_sample()
+    return buffer.size() > 0
+
+
 class PrioritizedReplayBufferSamples(NamedTuple):
     """:class:`ReplayBufferSamples` plus importance weights and the sampled ``(slot, env)`` pairs."""
 
@@ -523,17 +588,24 @@ class PrioritizedFrameStackNStepReplayBuffer(FrameStackNStepReplayBuffer):
         self.priorities[pos] = self.max_priority**self.alpha
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
-        """``batch_size`` transitions drawn with probability ``P(i)`` (numpy's global RNG)."""
+        """``batch_size`` transitions drawn with probability ``P(i)`` among the sampleable ones (numpy's
+        global RNG; redraws bounded as :meth:`FrameStackNStepReplayBuffer.sample`'s)."""
+        if self.size() == 0:
+            raise self._nothing_sampleable()
         flat = self.priorities[: self.size()].ravel()
         cumulative = np.cumsum(flat)
         total = cumulative[-1]
         flat_inds = np.searchsorted(cumulative, np.random.uniform(0, total, size=batch_size), side="right")
         batch_inds, env_indices = np.divmod(np.minimum(flat_inds, flat.size - 1), self.n_envs)
         redraw = ~self.sampleable(batch_inds, env_indices)
-        while redraw.any():
+        for _ in range(REDRAW_ROUNDS):
+            if not redraw.any():
+                break
             draws = np.searchsorted(cumulative, np.random.uniform(0, total, size=int(redraw.sum())), "right")
             batch_inds[redraw], env_indices[redraw] = np.divmod(np.minimum(draws, flat.size - 1), self.n_envs)
             redraw = ~self.sampleable(batch_inds, env_indices)
+        if redraw.any():
+            batch_inds[redraw], env_indices[redraw] = self._draw_sampleable(int(redraw.sum()), weights=flat)
         probs = self.priorities[batch_inds, env_indices] / total
         weights = (flat.size * probs) ** -self.beta
         samples = self._get_samples(batch_inds, env=env, env_indices=env_indices)

@@ -1,8 +1,11 @@
 """FrameStackNStepReplayBuffer against a brute-force reference, SB3's own buffers and SB3 algorithms."""
 
+import contextlib
 import math
 import pickle
+import signal
 from collections import namedtuple
+from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -15,10 +18,31 @@ from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_alix import buffers as buffers_module
-from sb3_alix.buffers import FrameStackNStepReplayBuffer, PinnedStaging
+from sb3_alix.buffers import (
+    FrameStackNStepReplayBuffer,
+    PinnedStaging,
+    PrioritizedFrameStackNStepReplayBuffer,
+)
 
 ACTIONS = gym.spaces.Box(-1, 1, (2,), np.float32)
 FIELDS = ("observations", "actions", "next_observations", "dones", "rewards")
+
+
+@contextlib.contextmanager
+def time_limit(seconds: int) -> Iterator[None]:
+    """Raise ``TimeoutError`` inside the block once it has run ``seconds`` (a hang in a Python loop then
+    fails the test instead of stalling the suite)."""
+
+    def expire(signum, frame):
+        raise TimeoutError(f"still running after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def image_space(k: int, c: int, hw: int = 3) -> gym.spaces.Box:
@@ -269,8 +293,8 @@ def test_get_samples_equal_sb3_after_wrap(n_steps):
         assert th.equal(getattr(got, field), getattr(want, field)[th.as_tensor(keep)]), field
 
 
-def one_env_buffer(k=3, size=12, n_steps=1, min_episode_length=1, **kwargs):
-    return FrameStackNStepReplayBuffer(
+def one_env_buffer(k=3, size=12, n_steps=1, min_episode_length=1, cls=FrameStackNStepReplayBuffer, **kwargs):
+    return cls(
         size,
         image_space(k, 1),
         ACTIONS,
@@ -393,6 +417,101 @@ def test_interrupted_episode_is_truncated_not_merged():
     np.testing.assert_allclose(s.rewards.numpy()[:, 0], [1.5, 1.0])
     np.testing.assert_array_equal(s.dones.numpy()[:, 0], [0, 0])
     np.testing.assert_array_equal(s.next_observations.numpy()[:, :, 0, 0], [[1, 2, 3]] * 2)
+
+
+BUFFER_CLASSES = [FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer]
+
+
+@pytest.mark.parametrize("cls", BUFFER_CLASSES)
+def test_sample_with_no_sampleable_window_raises_promptly(cls):
+    """Stored transitions but no 3-step window (a loaded model's fresh buffer): ValueError, not a hang."""
+    buf = one_env_buffer(n_steps=3, tail_windows=False, cls=cls)
+    with time_limit(10), pytest.raises(ValueError, match="no sampleable transition: 0 stored per env"):
+        buf.sample(4)
+    play(buf, frames_of([1, 2, 3]))  # 2 transitions of an unfinished episode
+    assert not buf.can_sample()
+    state = r"2 stored per env \(n_envs=1, n_steps=3, tail_windows=False\) and one needs 3 stored transitions"
+    with time_limit(10), pytest.raises(ValueError, match=state):
+        buf.sample(4)
+    play(buf, frames_of([5, 6, 7, 8]))  # the first episode is closed; slot 2 starts the only window
+    assert buf.can_sample()
+    with time_limit(10):
+        obs = buf.sample(64).observations.numpy()[:, :, 0, 0]
+    np.testing.assert_array_equal(obs, [[5, 5, 5]] * 64)
+
+
+@pytest.mark.parametrize("cls", BUFFER_CLASSES)
+@pytest.mark.parametrize("rounds", [0, buffers_module.REDRAW_ROUNDS])
+def test_redraws_end_in_the_rejection_distribution(monkeypatch, cls, rounds):
+    """3 of 25 stored transitions sampleable: the draws left after the redraw rounds (all of them with
+    0 rounds) come from the exact sampleable set, uniformly or in proportion to the priorities."""
+    monkeypatch.setattr(buffers_module, "REDRAW_ROUNDS", rounds)
+    prioritized = cls is PrioritizedFrameStackNStepReplayBuffer
+    per = {"alpha": 1.0} if prioritized else {}  # P(i) proportional to the priority itself
+    buf = one_env_buffer(size=40, n_steps=3, tail_windows=False, cls=cls, **per)
+    for e in range(10):
+        play(buf, frames_of([10 + e, 10, 10]), end="terminated")  # 2-step episodes: no 3-step window
+    play(buf, frames_of([50, 51, 52, 53, 54, 55]))  # slots 20-24, windows at 20, 21, 22
+    np.testing.assert_array_equal(
+        np.flatnonzero(buf.sampleable(np.arange(25), np.zeros(25, int))), [20, 21, 22]
+    )
+    want = np.full(3, 1 / 3)
+    if prioritized:
+        buf.update_priorities(np.array([20, 21, 22]), np.zeros(3, int), np.array([1.0, 2.0, 3.0]))
+        want = np.array([1.0, 2.0, 3.0]) / 6
+    np.random.seed(0)
+    with time_limit(10):
+        obs = buf.sample(6000).observations.numpy()[:, -1, 0, 0]
+    assert set(obs.tolist()) <= {50, 51, 52}
+    freq = np.bincount(obs - 50, minlength=3) / obs.size
+    np.testing.assert_allclose(freq, want, atol=0.03)  # over 4.5 standard deviations of 6000 draws
+
+
+def test_can_sample_checks_only_the_newest_slots_once_warm(monkeypatch):
+    """A warm buffer answers from its newest RECENT_SLOTS slots (no pass over its capacity); the whole
+    buffer is checked only when none of them is sampleable, and the answer is exact."""
+    buf = one_env_buffer(size=1000, n_steps=3, tail_windows=False)
+    checked = []
+    real = buf.sampleable
+    monkeypatch.setattr(buf, "sampleable", lambda inds, envs: checked.append(len(inds)) or real(inds, envs))
+    play(buf, frames_of(range(0, 200)))  # one unfinished 199-step episode
+    play(buf, frames_of(range(0, 200)))  # ... interrupted, and another
+    assert buf.can_sample() and checked == [buffers_module.RECENT_SLOTS]
+    checked.clear()
+    for e in range(40):  # 80 newest slots without a window: the older ones still have some
+        play(buf, frames_of([e, e + 1, e + 2]), end="terminated")
+    assert buf.can_sample() and checked == [buffers_module.RECENT_SLOTS, buf.size()]
+    short = one_env_buffer(size=1000, n_steps=3, tail_windows=False)
+    for e in range(40):
+        play(short, frames_of([e, e + 1, e + 2]), end="terminated")
+    assert not short.can_sample()
+
+
+@settings(max_examples=30, deadline=None, database=None)
+@given(
+    n_envs=st.sampled_from([1, 3]),
+    n_steps=st.integers(1, 4),
+    max_len=st.integers(1, 6),
+    tail_windows=st.booleans(),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_can_sample_is_exact(n_envs, n_steps, max_len, tail_windows, seed):
+    """can_sample() equals "some stored (slot, env) is sampleable" while a 100-slot ring fills and wraps."""
+    buf = FrameStackNStepReplayBuffer(
+        100 * n_envs,
+        image_space(3, 1),
+        ACTIONS,
+        "cpu",
+        n_envs=n_envs,
+        n_steps=n_steps,
+        frame_stack=3,
+        tail_windows=tail_windows,
+    )
+    sim = StackedEnvs(np.random.default_rng(seed), n_envs, 3, 1, max_len, p_interrupt=0.1)
+    for _ in range(250):
+        args, _ = sim.step()
+        buf.add(*args)
+        assert buf.can_sample() == buf.sampleable(*all_pairs(buf.size(), n_envs)).any()
 
 
 def test_add_rejects_zero_padding_and_unshifted_stacks():

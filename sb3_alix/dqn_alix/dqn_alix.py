@@ -27,7 +27,7 @@ from sb3_alix.agent_setup import (
     use_frame_replay,
     with_encoder_options,
 )
-from sb3_alix.buffers import PrioritizedFrameStackNStepReplayBuffer
+from sb3_alix.buffers import PrioritizedFrameStackNStepReplayBuffer, ready_to_sample
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
 from sb3_alix.layers import regularization
 from sb3_alix.saving import AtomicSave
@@ -250,6 +250,8 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
         return F.smooth_l1_loss(outputs, target, reduction="none").view(-1)
 
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        if not ready_to_sample(self.replay_buffer):
+            return  # no n-step window stored yet, e.g. a loaded model refilling a fresh buffer
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses = []
@@ -306,6 +308,12 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
         progress_bar: bool = False,
     ):
         tb_log_name = tb_log_name or type(self).__name__
+        if self.verbose >= 1 and not reset_num_timesteps and self.num_timesteps > self.learning_starts:
+            if not ready_to_sample(self.replay_buffer):
+                print(
+                    f"{type(self).__name__}: the replay buffer holds no sampleable transition (a loaded "
+                    "model continuing without its buffer?): updates wait until it can serve a batch"
+                )
         return super().learn(
             total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
         )

@@ -26,6 +26,7 @@ from sb3_alix.agent_setup import (
     use_frame_replay,
     with_encoder_options,
 )
+from sb3_alix.buffers import ready_to_sample
 from sb3_alix.layers import regularization
 from sb3_alix.saving import AtomicSave
 from sb3_alix.schedules import parse_schedule
@@ -200,6 +201,8 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
         return loss
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        if not ready_to_sample(self.replay_buffer):
+            return  # no n-step window stored yet, e.g. a loaded model refilling a fresh buffer
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         std = self._std_at(self.num_timesteps)
@@ -247,6 +250,12 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
         progress_bar: bool = False,
     ):
         tb_log_name = tb_log_name or type(self).__name__
+        if self.verbose >= 1 and not reset_num_timesteps and self.num_timesteps > self.learning_starts:
+            if not ready_to_sample(self.replay_buffer):
+                print(
+                    f"{type(self).__name__}: the replay buffer holds no sampleable transition (a loaded "
+                    "model continuing without its buffer?): updates wait until it can serve a batch"
+                )
         return super().learn(
             total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
         )
