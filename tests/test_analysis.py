@@ -170,8 +170,126 @@ def test_scale_flags():
         False,
     )
     assert paper.seeds == (5,) and paper.device == "cuda" and paper.scale == "paper, modified"
-    with pytest.raises(ValueError, match="augmented"):
-        run_experiment(OfflineConfig(agents=("frozen_pretrained",)), "/nonexistent")
+
+
+# (command-line options, the same values as config fields or None for options of the command only, the error)
+BAD_INPUTS = [
+    (["--batch-size", "-1"], {"batch_size": -1}, "batch_size (--batch-size) = -1: must be an int >= 1"),
+    (["--transitions", "0"], {"transitions": 0}, "transitions (--transitions) = 0: must be an int >= 1"),
+    (
+        ["--transitions", "64"],
+        {"transitions": 64},
+        "fixed_batch (--fixed-batch) = 256 needs that many transitions of completed episodes; transitions "
+        "(--transitions) = 64 in 500-step episodes have 0: allowed: transitions >= 500",
+    ),
+    (
+        ["--transitions", "1200", "--fixed-batch", "1100"],
+        {"transitions": 1200, "fixed_batch": 1100},
+        "fixed_batch (--fixed-batch) = 1100 needs that many transitions of completed episodes; transitions "
+        "(--transitions) = 1200 in 500-step episodes have 1000: allowed: transitions >= 1500, or fixed_batch <= 1000",
+    ),
+    (
+        ["--heldout-transitions", "400"],
+        {"heldout_transitions": 400},
+        "heldout_transitions (--heldout-transitions) = 400 in 500-step episodes have 0: allowed: "
+        "heldout_transitions >= 500, or heldout_transitions = 0 (no held-out curves)",
+    ),
+    (["--eval-steps", "0"], {"eval_steps": 0}, "eval_steps (--eval-steps) = 0: must be an int >= 1"),
+    (["--improve-steps", "-3"], {"improve_steps": -3}, "improve_steps (--improve-steps) = -3: must be an int"),
+    (["--fixed-batch", "1"], {"fixed_batch": 1}, "fixed_batch (--fixed-batch) = 1: must be an int >= 2"),
+    (["--eval-episodes", "0"], {"eval_episodes": 0}, "eval_episodes (--eval-episodes) = 0: must be an int >= 1"),
+    (["--log-every", "0"], {"log_every": 0}, "log_every (--log-every) = 0: must be an int >= 1"),
+    (["--heldout-transitions", "-1"], {"heldout_transitions": -1}, "(--heldout-transitions) = -1: must be an int >= 0"),
+    (
+        ["--image-size", "8"],
+        {"image_size": 8},
+        "image_size (--image-size) = 8: must be an int in [15, 480] (the encoder needs 15 px; dmc-cheetah-run "
+        "renders up to 480 px)",
+    ),
+    (["--image-size", "481"], {"image_size": 481}, "image_size (--image-size) = 481: must be an int in [15, 480]"),
+    (["--seeds", "0", "0"], {"seeds": (0, 0)}, "seeds (--seeds) = (0, 0): must be distinct ints >= 0"),
+    (["--seeds", "-1"], {"seeds": (-1,)}, "seeds (--seeds) = (-1,): must be distinct ints >= 0"),
+    (
+        ["--seeds", "4293968"],
+        {"seeds": (4293968,)},
+        "seeds (--seeds) = (4293968,): must be ints in [0, 4293967] (the env seeds of the 2 return episodes",
+    ),
+    (["--data-seed", "-1"], {"data_seed": -1}, "data_seed (--data-seed) = -1: must be an int >= 0"),
+    (["--data-seed", "42948"], {"data_seed": 42948}, "data_seed (--data-seed) = 42948: must be an int in [0, 42947]"),
+    (
+        ["--agents", "frozen_pretrained"],
+        {"agents": ("frozen_pretrained",)},
+        "agents (--agents) = ('frozen_pretrained',): 'frozen_pretrained' uses the 'augmented' agent's encoder",
+    ),
+    (["--device", "gpu"], {"device": "gpu"}, "device (--device) = 'gpu': must be 'auto' or a torch device"),
+    (["--batch-size", "2.5"], None, "argument --batch-size: invalid int value: '2.5'"),
+    (["--agents", "alx"], None, "argument --agents: invalid choice: 'alx'"),
+    (["--threads", "0"], None, "--threads = 0: must be an int >= 1"),
+    (["--workers", "0"], None, "--workers = 0: must be an int >= 1"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("argv", "fields", "expected"), BAD_INPUTS, ids=[" ".join(a) for a, _, _ in BAD_INPUTS]
+)
+def test_command_refuses_bad_inputs_with_one_line_before_anything_is_written(
+    tmp_path, capsys, argv, fields, expected
+):
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    with pytest.raises(SystemExit) as exited:
+        main([*argv, "--out", str(out), "--cache-dir", str(cache)])
+    lines = capsys.readouterr().err.splitlines()
+    assert exited.value.code == 2 and len(lines) == 1, lines
+    prefix = "python -m sb3_alix.analysis.offline: error: "
+    assert lines[0].startswith(prefix) and expected in lines[0]
+    assert list(tmp_path.iterdir()) == []  # no data collected, no outputs
+    if fields is not None:  # the constructor's own error is that line
+        with pytest.raises(ValueError) as refused:
+            OfflineConfig(**fields)
+        assert prefix + str(refused.value) == lines[0]
+
+
+@pytest.mark.parametrize(
+    ("fields", "expected"),
+    [
+        ({"batch_size": 32.0}, "batch_size (--batch-size) = 32.0: must be an int"),
+        ({"transitions": True}, "transitions (--transitions) = True: must be an int"),
+        ({"seeds": [0]}, "seeds (--seeds) = [0]: must be a non-empty tuple of ints"),
+        ({"seeds": ()}, "seeds (--seeds) = (): must be a non-empty tuple of ints"),
+        ({"agents": ()}, "agents (--agents) = (): must be a non-empty tuple of strings"),
+        ({"agents": ("alx",)}, "agents (--agents) = ('alx',): unknown ['alx']; allowed: augmented, non_augmented"),
+        ({"gamma": 1.5}, "gamma = 1.5: must be a number in [0, 1]"),
+        ({"gamma": float("nan")}, "gamma = nan: must be a number in [0, 1]"),
+        ({"lr": 0.0}, "lr = 0.0: must be a number > 0"),
+        ({"tau": 0}, "tau = 0: must be a number in (0, 1]"),
+        ({"actor_std": -0.1}, "actor_std = -0.1: must be a number >= 0"),
+        ({"hidden_dim": 0}, "hidden_dim = 0: must be an int >= 1"),
+        ({"episode_seconds": 0.0}, "episode_seconds = 0.0: must be a number > 0 or None"),
+        ({"episode_seconds": float("inf")}, "episode_seconds = inf: must be a number > 0 or None"),
+        ({"fast_render": 1}, "fast_render (--fast-render) = 1: must be a bool"),
+        (
+            {"transitions": 35, "episode_seconds": 0.2, "fixed_batch": 31, "heldout_transitions": 0},
+            "fixed_batch (--fixed-batch) = 31 needs that many transitions of completed episodes; transitions "
+            "(--transitions) = 35 in 10-step episodes have 30: allowed: transitions >= 40, or fixed_batch <= 30",
+        ),
+    ],
+)  # fmt: skip
+def test_config_refuses_bad_fields_from_python(fields, expected):
+    with pytest.raises(ValueError) as refused:
+        OfflineConfig(**fields)
+    assert str(refused.value).startswith(expected) and "\n" not in str(refused.value)
+
+
+def test_config_accepts_its_limits():
+    assert (
+        OfflineConfig(transitions=500, fixed_batch=16, heldout_transitions=0, image_size=15).image_size == 15
+    )
+    assert OfflineConfig(data_seed=42947, seeds=(4293967,), image_size=480).data_seed == 42947
+    assert OfflineConfig(image_size=8, agents=("proprioceptive",)).image_size == 8  # no encoder
+    assert (
+        OfflineConfig(transitions=35, episode_seconds=0.2, fixed_batch=30, heldout_transitions=30).fixed_batch
+        == 30
+    )
 
 
 def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,7 @@ from sb3_alix.evaluation.atari_scores import (
     human_normalized,
 )
 from sb3_alix.evaluation.reference_dmc import ALGORITHMS, PAPER_DMC_RESULTS
-from sb3_alix.evaluation.report import Run, main
+from sb3_alix.evaluation.report import Run, main, write_report
 from sb3_alix.runs import MARKER
 
 # tab:dmc_perf's printed "Average score" rows: suite -> checkpoint (frames) -> algorithm -> average
@@ -151,7 +153,7 @@ def test_report_over_synthetic_logs(tmp_path: Path) -> None:
     assert (out / "learning_curves.png").stat().st_size > 0
 
 
-def test_report_paper_checkpoints_and_bad_envs(tmp_path: Path) -> None:
+def test_report_paper_checkpoints(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
     _write_run(
         logs / "td3_alix" / "dmc-cheetah-run_1",
@@ -165,19 +167,6 @@ def test_report_paper_checkpoints_and_bad_envs(tmp_path: Path) -> None:
     assert "3M-frame checkpoint" in text.split("## Missing / partial runs")[1]
     # the paper's Wilcoxon p-value beside ours at its own stage (stage 2 has no complete run here)
     assert "(its 15 tasks x 5 seeds, paired by seed) at this stage: p = 0.0057." in text
-    with pytest.raises(ValueError, match="Pong"):
-        main(
-            [
-                "--log-folder",
-                str(logs),
-                "--algos",
-                "a",
-                "--envs",
-                "PongNoFrameskip-v4",
-                "--out",
-                str(tmp_path),
-            ]
-        )
 
 
 def _write_sweep_run(
@@ -199,38 +188,116 @@ def _write_sweep_run(
 def test_report_over_sweep_layout_on_fixture(tmp_path: Path) -> None:
     logs = tmp_path / "sweep"
     for seed in (0, 1):
-        _write_sweep_run(logs, "a", seed, 40.0)
-        _write_sweep_run(logs, "b", seed, 20.0, marker=seed == 0)
-    text = main(["--log-folder", str(logs), "--algos", "a", "b", "--envs", "pixel-reach",
+        _write_sweep_run(logs, "td3_alix", seed, 40.0)
+        _write_sweep_run(logs, "td3_noaug", seed, 20.0, marker=seed == 0)
+    text = main(["--log-folder", str(logs), "--algos", "td3_alix", "td3_noaug", "--envs", "pixel-reach",
                  "--out", str(tmp_path / "r"), "--reps", "50"]).read_text()  # fmt: skip
     assert text.startswith("# Evaluation report") and "(paper)" not in text
     assert "frames = agent steps x 1 (action repeat)" in text
     # default fixture checkpoints: 50% and 100% of the longest run (300 frames)
     assert "### Fixture tasks, 150 frames" in text and "### Fixture tasks, 300 frames" in text
-    assert "| Task | random policy | scripted policy | a (ours) | b (ours) |" in text
+    assert "| Task | random policy | scripted policy | td3_alix (ours) | td3_noaug (ours) |" in text
     assert "| pixel-reach | 11 ± 8 | 48 ± 2 | 40 ± 0 | 20 ± 0 |" in text
     assert "Normalised score = return / 50" in text
     stage2 = text.split("### Stage 2 (300 frames on fixture tasks)")[1]
-    assert "| a | 2 | 0.800 [0.800, 0.800] | 0.800 [0.800, 0.800] | 0.800 [0.800, 0.800] | 0.200" in stage2
-    assert "| b | 2 | 0.400 [0.400, 0.400]" in stage2
+    assert (
+        "| td3_alix | 2 | 0.800 [0.800, 0.800] | 0.800 [0.800, 0.800] | 0.800 [0.800, 0.800] | 0.200"
+        in stage2
+    )
+    assert "| td3_noaug | 2 | 0.400 [0.400, 0.400]" in stage2
     missing = text.split("## Missing / partial runs")[1]
-    assert "`b` / `pixel-reach` seed 1: no sweep completion marker" in missing
+    assert "`td3_noaug` / `pixel-reach` seed 1: no sweep completion marker" in missing
 
 
-def test_report_rejects_wrong_fixture_episodes_mixed_layouts_and_mixed_suites(tmp_path: Path) -> None:
-    args = ["--algos", "a", "--envs", "pixel-reach", "--out", str(tmp_path / "r"), "--reps", "20"]
-    _write_sweep_run(tmp_path / "long", "a", 0, 10.0, ep_length=100)
-    with pytest.raises(ValueError, match="assumes 50-step episodes"):
-        main(["--log-folder", str(tmp_path / "long"), *args])
+def _refused(argv: list[str], capsys) -> str:
+    """The report's command line on ``argv`` must exit 2 with one line on stderr; returns that line."""
+    with pytest.raises(SystemExit) as exited:
+        main(argv)
+    lines = capsys.readouterr().err.splitlines()
+    assert exited.value.code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith("python -m sb3_alix.evaluation.report: error: ")
+    return lines[0].removeprefix("python -m sb3_alix.evaluation.report: error: ")
+
+
+def _files(folder: Path) -> list[Path]:
+    return sorted(folder.rglob("*"))
+
+
+def test_report_refuses_unreadable_runs_before_writing(tmp_path: Path, capsys) -> None:
+    args = ["--algos", "td3_alix", "--envs", "pixel-reach", "--out", str(tmp_path / "r"), "--reps", "20"]
+    _write_sweep_run(tmp_path / "long", "td3_alix", 0, 10.0, ep_length=100)
+    assert "assumes 50-step episodes" in _refused(["--log-folder", str(tmp_path / "long"), *args], capsys)
     mixed = tmp_path / "mixed"
-    _write_sweep_run(mixed, "a", 0, 10.0)
-    (mixed / "a" / "pixel-reach_1").mkdir()
-    with pytest.raises(ValueError, match="both rl-zoo3 run folders"):
-        main(["--log-folder", str(mixed), *args])
-    with pytest.raises(ValueError, match=r"Atari games \['atari100k-pong'\] .* \['dmc-cheetah-run'\]"):
-        main(["--log-folder", str(mixed), "--algos", "a", "--envs", "atari100k-pong", "dmc-cheetah-run"])
-    with pytest.raises(ValueError, match="reps .* must be >= 1, got 0"):
-        main(["--log-folder", str(mixed), "--algos", "a", "--envs", "pixel-reach", "--reps", "0"])
+    _write_sweep_run(mixed, "td3_alix", 0, 10.0)
+    (mixed / "td3_alix" / "pixel-reach_1").mkdir()
+    assert "both rl-zoo3 run folders" in _refused(["--log-folder", str(mixed), *args], capsys)
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--log-folder", "{tmp}/lgos"], "--log-folder {tmp}/lgos: no such folder; allowed: train.py's log"),
+        (["--log-folder", "{tmp}/logs/td3_alix"], "--log-folder {tmp}/logs/td3_alix: no evaluations of td3_alix on dmc-cheetah-run in it; allowed: train.py's log folder"),
+        (["--envs", "dmc-walker-run"], "--log-folder {tmp}/logs: no evaluations of td3_alix on dmc-walker-run in it"),
+        (["--out", "{tmp}/logs/td3_alix/dmc-cheetah-run_1/evaluations.npz"], "--out {tmp}/logs/td3_alix/dmc-cheetah-run_1/evaluations.npz: is a file; allowed: a folder"),
+        (["--algos", "td3_alx"], "--algos: unknown algorithm 'td3_alx'; valid: td3_alix, td3_lix,"),
+        (["--algos", "td3_alix", "td3_alix"], "--algos td3_alix td3_alix: td3_alix given twice; each must be distinct"),
+        (["--envs", "dmc-cheetah-rn"], "--envs: unknown environment id 'dmc-cheetah-rn'; closest valid ids: dmc-cheetah-run"),
+        (["--envs", "CartPole-v1"], "--envs: the report normalises DMC returns"),
+        (["--envs", "atari100k-pong", "dmc-cheetah-run"], "--envs: one report normalises one kind of score: Atari games ['atari100k-pong']"),
+        (["--reps", "0"], "--reps 0: must be an int >= 1 (bootstrap resamples)"),
+        (["--reps", "2.5"], "argument --reps: invalid int value: '2.5'"),
+        (["--seed", "-1"], "--seed -1: must be an int in [0, "),
+        (["--action-repeat", "0"], "--action-repeat 0: must be an int >= 1"),
+        (["--checkpoints", "0"], "--checkpoints 0: must be an int > 0 (frames)"),
+        (["--checkpoints", "1e3", "1500.5"], "--checkpoints 1500.5: must be an int > 0 (frames)"),
+        (["--checkpoints", "2e3", "2000"], "--checkpoints 2000 2000: must be distinct"),
+        (["--checkpoints", "3M"], "argument --checkpoints: '3M' is not a number of frames"),
+    ],
+)  # fmt: skip
+def test_report_refuses_bad_inputs_with_one_line_and_writes_nothing(
+    tmp_path: Path, capsys, args: list[str], expected: str
+) -> None:
+    _write_run(
+        tmp_path / "logs" / "td3_alix" / "dmc-cheetah-run_1",
+        np.array([0, 500, 1000]),
+        1.0,
+        np.random.default_rng(0),
+    )
+    before = _files(tmp_path)
+    base = ["--log-folder", str(tmp_path / "logs"), "--algos", "td3_alix", "--envs", "dmc-cheetah-run"]
+    argv = [*base, "--out", str(tmp_path / "report"), "--reps", "20", *(a.format(tmp=tmp_path) for a in args)]
+    assert expected.format(tmp=tmp_path) in _refused(argv, capsys)
+    assert _files(tmp_path) == before  # no --out folder, nothing else
+
+
+def test_report_command_exits_2_on_a_mistyped_env(tmp_path: Path) -> None:
+    """The real ``python -m`` entry: exit status 2, one line on stderr, no report."""
+    (tmp_path / "logs").mkdir()
+    argv = ["--log-folder", "logs", "--algos", "td3_alix", "--envs", "dmc-cheetah-rn", "--out", "report"]
+    done = subprocess.run(
+        [sys.executable, "-m", "sb3_alix.evaluation.report", *argv],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.splitlines() == [
+        "python -m sb3_alix.evaluation.report: error: --envs: unknown environment id 'dmc-cheetah-rn'; "
+        "closest valid ids: dmc-cheetah-run, dmc-humanoid-run, dmc-hopper-stand"
+    ]
+    assert _files(tmp_path) == [tmp_path / "logs"]
+
+
+def test_write_report_refuses_bad_inputs_from_python(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"--reps 0: must be an int >= 1"):
+        write_report(tmp_path, ["td3_alix"], ["dmc-cheetah-run"], tmp_path / "r", reps=0)
+    with pytest.raises(ValueError, match=r"--algos 'td3_alix': must be one or more names"):
+        write_report(tmp_path, "td3_alix", ["dmc-cheetah-run"], tmp_path / "r")
+    with pytest.raises(ValueError, match=r"--checkpoints True: must be an int > 0"):
+        write_report(tmp_path, ["td3_alix"], ["dmc-cheetah-run"], tmp_path / "r", checkpoints=[True])
+    assert not (tmp_path / "r").exists()
 
 
 def _write_atari_run(folder: Path, score: float) -> None:
@@ -244,13 +311,13 @@ def test_report_over_atari_runs(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
     # HNS by hand: Pong random -20.7, human 14.6; Breakout random 1.7, human 30.5
     for run_id, pong in ((1, -20.7), (2, 14.6)):  # HNS 0 and 1
-        _write_atari_run(logs / "a" / f"atari100k-pong_{run_id}", pong)
-        _write_atari_run(logs / "a" / f"atari100k-breakout_{run_id}", 1.7 + 0.25 * 28.8)  # HNS 0.25
-        _write_atari_run(logs / "b" / f"atari100k-pong_{run_id}", -20.7)
-        _write_atari_run(logs / "b" / f"atari100k-breakout_{run_id}", 1.7)
-    (logs / "c" / "atari100k-pong_1").mkdir(parents=True)  # a run folder without evaluations
+        _write_atari_run(logs / "dqn_alix" / f"atari100k-pong_{run_id}", pong)
+        _write_atari_run(logs / "dqn_alix" / f"atari100k-breakout_{run_id}", 1.7 + 0.25 * 28.8)  # HNS 0.25
+        _write_atari_run(logs / "der" / f"atari100k-pong_{run_id}", -20.7)
+        _write_atari_run(logs / "der" / f"atari100k-breakout_{run_id}", 1.7)
+    (logs / "drqv2" / "atari100k-pong_1").mkdir(parents=True)  # a run folder without evaluations
     envs = ["atari100k-pong", "atari100k-breakout"]
-    text = main(["--log-folder", str(logs), "--algos", "a", "b", "c", "--envs", *envs,
+    text = main(["--log-folder", str(logs), "--algos", "dqn_alix", "der", "drqv2", "--envs", *envs,
                  "--out", str(tmp_path / "r"), "--reps", "50"]).read_text()  # fmt: skip
     assert text.startswith("# Atari 100k evaluation report") and "x 4 (action repeat)" in text
     assert "### Atari 100k games, 400k frames" in text  # the paper's only checkpoint: 100k agent steps
@@ -265,20 +332,20 @@ def test_report_over_atari_runs(tmp_path: Path) -> None:
     assert f"| **Mean** | {der:.3f} | {alix:.3f} | 0.375 | 0.000 | n/a |" in text
     assert "DER 0.285 / 0.161, A-LIX 0.753 / 0.411 over its 26 games" in text
     # a's runs: [0, 0.25] and [1, 0.25]: median of task means 0.375, IQM 0.25, mean 0.375, gap 0.625
-    assert "| a | 2 | 0.375 [" in text and "| 0.250 [" in text and "| 0.625 [" in text
+    assert "| dqn_alix | 2 | 0.375 [" in text and "| 0.250 [" in text and "| 0.625 [" in text
     missing = text.split("## Missing / partial runs")[1]
-    assert "`c` / `atari100k-pong`: no `evaluations.npz` in 1 of its 1 run folders (run 1 (" in missing
-    assert "`c` / `atari100k-pong`: no runs under" not in missing
-    assert "`c` / `atari100k-breakout`: no runs under" in missing
+    assert "`drqv2` / `atari100k-pong`: no `evaluations.npz` in 1 of its 1 run folders (run 1 (" in missing
+    assert "`drqv2` / `atari100k-pong`: no runs under" not in missing
+    assert "`drqv2` / `atari100k-breakout`: no runs under" in missing
     assert "Wilcoxon signed-rank test of A-LIX vs DrQ-v2" not in text
 
 
 def test_report_easy_task_checkpoints(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
     _write_run(
-        logs / "x" / "dmc-walker-walk_1", np.array([0, 250_000, 500_000]), 500.0, np.random.default_rng(2)
+        logs / "drqv2" / "dmc-walker-walk_1", np.array([0, 250_000, 500_000]), 500.0, np.random.default_rng(2)
     )
-    text = main(["--log-folder", str(logs), "--algos", "x", "--envs", "dmc-walker-walk",
+    text = main(["--log-folder", str(logs), "--algos", "drqv2", "--envs", "dmc-walker-walk",
                  "--out", str(tmp_path / "r"), "--reps", "20"]).read_text()  # fmt: skip
     assert "### Easy tasks, 500k frames" in text and "### Easy tasks, 1M frames" in text  # DrQ-v2's 1M
     assert "None: every run reaches every checkpoint." in text

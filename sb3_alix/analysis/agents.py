@@ -16,6 +16,7 @@ trains the actor against the frozen critic with DrQ-v2's loss ``-min(Q1, Q2)(s, 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -27,9 +28,14 @@ from torch import nn
 
 from sb3_alix.agent_setup import bootstrapped_target
 from sb3_alix.analysis.dataset import OfflineDataset, nstep_rewards, nstep_windows
-from sb3_alix.extractors import ALIXCnn
+from sb3_alix.extractors import ARCHITECTURES, ALIXCnn, conv_output_hw
 from sb3_alix.td3_alix import TD3ALIX
 from sb3_alix.td3_alix.policies import build_actor_critic, clipped_noisy_action
+
+ENCODER_ARCH = "drqv2"
+"""The pixel agents' encoder: DrQ-v2's (appendix B.1)."""
+MIN_IMAGE_SIZE = next(s for s in itertools.count(1) if conv_output_hw(s, ARCHITECTURES[ENCODER_ARCH]) >= 1)
+"""The smallest frame the encoder's convs leave a pixel of."""
 
 
 class PaperRow(NamedTuple):
@@ -181,7 +187,7 @@ class OfflineAgent(nn.Module):
         self.encoder: ALIXCnn | None = None
         if spec.inputs == "pixels":
             space = spaces.Box(0, 255, obs_shape, np.uint8)
-            self.encoder = ALIXCnn(space, projection=False, regularizer=spec.regularizer)
+            self.encoder = ALIXCnn(space, arch=ENCODER_ARCH, projection=False, regularizer=spec.regularizer)
             if pretrained_encoder is not None:
                 convs = [m for m in pretrained_encoder.convs if isinstance(m, nn.Conv2d)]
                 mine = [m for m in self.encoder.convs if isinstance(m, nn.Conv2d)]

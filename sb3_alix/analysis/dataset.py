@@ -12,8 +12,10 @@ draw of the same uniform policy (the SARSA target needs ``a' ~ pi(s')``).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -22,6 +24,26 @@ import numpy as np
 
 import sb3_alix.envs  # noqa: F401  (registers the dmc ids)
 from sb3_alix.diagnostics import discounted_returns
+
+SEED_MAX = int(np.iinfo(np.uint32).max)
+"""The largest env seed: dm_control's task random is a numpy ``RandomState`` (32-bit seeds)."""
+EPISODE_SEED_STRIDE = 100_003
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The env seed of ``episode`` (0, 1, ...) of the dataset collected with ``seed``."""
+    return seed * EPISODE_SEED_STRIDE + episode
+
+
+@functools.cache
+def _env_limits(env_id: str, episode_seconds: float | None, action_repeat: int) -> tuple[int, int]:
+    """Agent steps per episode and the largest frame the env's model renders (its offscreen buffer)."""
+    kwargs = {} if episode_seconds is None else {"time_limit": episode_seconds}
+    env = gym.make(env_id, action_repeat=action_repeat, **kwargs)
+    buffer = env.unwrapped.dm_env.physics.model.vis.global_
+    limits = env.spec.max_episode_steps, min(buffer.offwidth, buffer.offheight)
+    env.close()
+    return limits
 
 
 @dataclass(frozen=True)
@@ -50,6 +72,23 @@ class DataSettings:
 
     def make_env(self) -> gym.Env:
         return gym.make(self.env_id, **self.env_kwargs())
+
+    def episode_steps(self) -> int:
+        """Agent steps of every episode: DMC episodes end at the time limit only (built once per limit)."""
+        return _env_limits(self.env_id, self.episode_seconds, self.action_repeat)[0]
+
+    def max_image_size(self) -> int:
+        """The largest ``image_size`` the env renders."""
+        return _env_limits(self.env_id, self.episode_seconds, self.action_repeat)[1]
+
+    def completed_transitions(self) -> int:
+        """Transitions of completed episodes (the last, cut episode has no Monte-Carlo returns)."""
+        return self.transitions // self.episode_steps() * self.episode_steps()
+
+    def max_seed(self) -> int:
+        """The largest ``seed`` whose episodes' env seeds (:func:`episode_seed`) fit :data:`SEED_MAX`."""
+        episodes = math.ceil(self.transitions / self.episode_steps())
+        return (SEED_MAX - (episodes - 1)) // EPISODE_SEED_STRIDE
 
     def key(self) -> str:
         digest = hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
@@ -115,7 +154,7 @@ def collect(settings: DataSettings) -> OfflineDataset:
     rewards, terminated, truncated = [], [], []
     episode = 0
     while len(rewards) < n:
-        obs, info = env.reset(seed=settings.seed * 100_003 + episode)
+        obs, info = env.reset(seed=episode_seed(settings.seed, episode))
         episode += 1
         episode_frames = [len(frames)]  # global index of the episode's frame s
         frames.append(obs[-3:].copy())

@@ -27,6 +27,8 @@ import os
 import shlex
 import sys
 import time
+import types
+import typing
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, fields, replace
@@ -35,16 +37,72 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
-from sb3_alix.analysis.agents import AGENTS, AgentData, OfflineAgent
-from sb3_alix.analysis.dataset import DataSettings, OfflineDataset, load_or_collect
+from sb3_alix.analysis.agents import AGENTS, MIN_IMAGE_SIZE, AgentData, OfflineAgent
+from sb3_alix.analysis.dataset import (
+    EPISODE_SEED_STRIDE,
+    SEED_MAX,
+    DataSettings,
+    OfflineDataset,
+    load_or_collect,
+)
 from sb3_alix.analysis.measurements import CriticProbe, fixed_batch_indices
 from sb3_alix.analysis.report import write_outputs
 from sb3_alix.extractors import ALIXCnn
+from sb3_alix.runs.options import OneLineParser
+from sb3_alix.runs.validation import AT_LEAST_0, AT_LEAST_1, POSITIVE, UNIT, Bounds, matches
+
+PROG = "python -m sb3_alix.analysis.offline"
+# the ranges of the numeric fields; OfflineConfig.__post_init__ adds the env's limits and the cross-checks
+BOUNDS: dict[str, Bounds] = {
+    "transitions": AT_LEAST_1,
+    "eval_steps": AT_LEAST_1,
+    "improve_steps": AT_LEAST_1,
+    "batch_size": AT_LEAST_1,
+    "image_size": AT_LEAST_1,
+    "eval_episodes": AT_LEAST_1,
+    "log_every": AT_LEAST_1,
+    "fixed_batch": Bounds(2),  # a Pearson correlation needs two values
+    "heldout_transitions": AT_LEAST_0,
+    "episode_seconds": POSITIVE,
+    "data_seed": AT_LEAST_0,
+    "gamma": UNIT,
+    "lr": POSITIVE,
+    "tau": Bounds(0, 1, low_open=True),
+    "actor_std": AT_LEAST_0,
+    "hidden_dim": AT_LEAST_1,
+}
+KINDS = {int: "an int", float: "a number", bool: "a bool", str: "a string", type(None): "None"}
+EVAL_SEED_OFFSET, EVAL_SEED_STRIDE = 10**6, 1000
+
+
+def evaluation_seed(seed: int, episode: int) -> int:
+    """The env seed of the actor's ``episode``-th return episode for training ``seed``."""
+    return EVAL_SEED_OFFSET + EVAL_SEED_STRIDE * seed + episode
+
+
+def _kind(hint: object) -> str:
+    """A field's annotation in words."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple:
+        return f"a non-empty tuple of {KINDS[args[0]].split()[-1]}s"
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_kind(arg) for arg in args)
+    return KINDS[hint]
+
+
+def _name(field: str) -> str:
+    """``field`` as its errors name it: with its command-line option where it has one."""
+    return f"{field} (--{field.replace('_', '-')})" if field in CLI_FIELDS else field
 
 
 @dataclass(frozen=True)
 class OfflineConfig:
-    """The experiment's settings; the defaults are the reduced (2-core CPU) scale."""
+    """The experiment's settings; the defaults are the reduced (2-core CPU) scale.
+
+    The constructor checks every field (type, range, the env's limits, cross-checks such as the fixed
+    batch needing that many transitions of completed episodes): a ValueError of one line naming the
+    field (and its command-line option), its value and what is allowed.
+    """
 
     scale: str = "reduced"
     transitions: int = 5_000
@@ -67,6 +125,86 @@ class OfflineConfig:
     actor_std: float = 0.1
     hidden_dim: int = 1024
     device: str = "auto"
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(OfflineConfig)
+        for f in fields(self):
+            value, bounds = getattr(self, f.name), BOUNDS.get(f.name)
+            if not matches(value, hints[f.name]):
+                raise ValueError(f"{_name(f.name)} = {value!r}: must be {_kind(hints[f.name])}")
+            if (
+                bounds is not None
+                and value is not None
+                and not (math.isfinite(value) and bounds.allows(value))
+            ):
+                optional = " or None" if matches(None, hints[f.name]) else ""
+                kind = _kind(hints[f.name]).removesuffix(" or None")
+                raise ValueError(f"{_name(f.name)} = {value!r}: must be {kind} {bounds}{optional}")
+        for name in ("seeds", "agents"):
+            if not getattr(self, name):
+                raise ValueError(f"{_name(name)} = (): must be {_kind(hints[name])}")
+        if len(set(self.seeds)) < len(self.seeds) or min(self.seeds) < 0:
+            raise ValueError(f"{_name('seeds')} = {self.seeds!r}: must be distinct ints >= 0")
+        unknown = [name for name in self.agents if name not in AGENTS]
+        if unknown:
+            raise ValueError(
+                f"{_name('agents')} = {self.agents!r}: unknown {unknown}; allowed: {', '.join(AGENTS)}"
+            )
+        if "frozen_pretrained" in self.agents and "augmented" not in self.agents:
+            raise ValueError(
+                f"{_name('agents')} = {self.agents!r}: 'frozen_pretrained' uses the 'augmented' agent's "
+                "encoder; add 'augmented'"
+            )
+        if self.device != "auto":
+            try:
+                th.device(self.device)
+            except RuntimeError:
+                raise ValueError(
+                    f"{_name('device')} = {self.device!r}: must be 'auto' or a torch device (cpu, cuda, cuda:1, ...)"
+                ) from None
+        self._check_against_the_env()
+
+    def _check_against_the_env(self) -> None:
+        """The image size, the fixed batches and the seeds against the env (built once per time limit)."""
+        data = self.data_settings()
+        pixels = any(AGENTS[name].inputs == "pixels" for name in self.agents)
+        sizes = Bounds(MIN_IMAGE_SIZE if pixels else 1, data.max_image_size())
+        if not sizes.allows(self.image_size):
+            needs = f"the encoder needs {MIN_IMAGE_SIZE} px; " if pixels else ""
+            raise ValueError(
+                f"{_name('image_size')} = {self.image_size}: must be an int {sizes} ({needs}{data.env_id} "
+                f"renders up to {sizes.high:g} px)"
+            )
+        steps = data.episode_steps()
+        needed = math.ceil(self.fixed_batch / steps) * steps
+        datasets = [("transitions", data, "")]
+        if self.heldout_transitions:
+            no_heldout = ", or heldout_transitions = 0 (no held-out curves)"
+            datasets.append(("heldout_transitions", self.heldout_settings(), no_heldout))
+        for name, settings, other in datasets:
+            have = settings.completed_transitions()
+            if have < self.fixed_batch:
+                smaller = f", or fixed_batch <= {have}" if have >= BOUNDS["fixed_batch"].low else ""
+                raise ValueError(
+                    f"{_name('fixed_batch')} = {self.fixed_batch} needs that many transitions of completed "
+                    f"episodes; {_name(name)} = {settings.transitions} in {steps}-step episodes have {have}: "
+                    f"allowed: {name} >= {needed}{smaller}{other}"
+                )
+        # the held-out data is collected with data_seed + 1
+        max_data_seed = min(kept.max_seed() - k for k, (_, kept, _) in enumerate(datasets))
+        if self.data_seed > max_data_seed:
+            raise ValueError(
+                f"{_name('data_seed')} = {self.data_seed}: must be an int in [0, {max_data_seed}] (the env "
+                f"seeds of its episodes, data_seed * {EPISODE_SEED_STRIDE} + episode, and of the held-out "
+                f"data's, with data_seed + 1, must be <= {SEED_MAX})"
+            )
+        max_seed = (SEED_MAX - evaluation_seed(0, self.eval_episodes - 1)) // EVAL_SEED_STRIDE
+        if max(self.seeds) > max_seed:
+            raise ValueError(
+                f"{_name('seeds')} = {self.seeds!r}: must be ints in [0, {max_seed}] (the env seeds of the "
+                f"{self.eval_episodes} return episodes, {EVAL_SEED_OFFSET} + {EVAL_SEED_STRIDE} seed + episode, "
+                f"must be <= {SEED_MAX})"
+            )
 
     def data_settings(self) -> DataSettings:
         return DataSettings(
@@ -104,12 +242,7 @@ def resolve_device(device: str) -> th.device:
 
 
 def ordered_agents(names: tuple[str, ...]) -> tuple[str, ...]:
-    """``names`` in Table 2's order; the pre-trained frozen CNN needs the augmented agent."""
-    unknown = set(names) - set(AGENTS)
-    if unknown:
-        raise ValueError(f"unknown agents {sorted(unknown)}; valid: {list(AGENTS)}")
-    if "frozen_pretrained" in names and "augmented" not in names:
-        raise ValueError("'frozen_pretrained' uses the 'augmented' agent's encoder: run both")
+    """``names`` in Table 2's order (the augmented agent before the pre-trained frozen CNN that copies it)."""
     return tuple(name for name in AGENTS if name in names)
 
 
@@ -138,7 +271,7 @@ def evaluate_actor(agent: OfflineAgent, settings: DataSettings, episodes: int, s
     agent.train(False)
     returns = []
     for episode in range(episodes):
-        obs, info = env.reset(seed=10**6 + 1000 * seed + episode)
+        obs, info = env.reset(seed=evaluation_seed(seed, episode))
         total, done = 0.0, False
         while not done:
             action = agent.act(obs if agent.encoder is not None else info["state"])
@@ -218,7 +351,7 @@ def run_agent(
         "evaluation": evaluation,
         "improvement": improvement,
         "final_td_loss": evaluation[-1]["td_loss"],
-        "final_policy_loss": improvement[-1]["policy_loss"] if improvement else math.nan,
+        "final_policy_loss": improvement[-1]["policy_loss"],
         "returns": returns,
         "seconds": time.perf_counter() - begin,
     }
@@ -363,9 +496,9 @@ def run_experiment(
     }
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        prog="python -m sb3_alix.analysis.offline",
+def _parser() -> OneLineParser:
+    parser = OneLineParser(
+        prog=PROG,
         description="Offline self-overfitting experiment of A-LIX (Cetin et al. 2022, section 3.2, Table 2).",
     )
     parser.add_argument("--paper-scale", action="store_true", help="the paper's scale (use a GPU)")
@@ -391,10 +524,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--out", default="logs/analysis_offline", help="output folder")
     parser.add_argument("--cache-dir", default="logs/analysis_cache", help="dataset cache folder")
-    return parser.parse_args(argv)
+    return parser
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line; a malformed option raises a one-line ValueError."""
+    args = _parser().parse_args(argv)
+    for option in ("threads", "workers"):
+        value = getattr(args, option)
+        if value is not None and not AT_LEAST_1.allows(value):
+            raise ValueError(f"--{option} = {value}: must be an int {AT_LEAST_1}")
+    return args
+
+
+CLI_FIELDS = frozenset(vars(_parser().parse_args([]))) & {f.name for f in fields(OfflineConfig)}
 
 
 def config_from_args(args: argparse.Namespace) -> OfflineConfig:
+    """The scale's config with the options given on top (checked by its constructor)."""
     config = OfflineConfig(**PAPER_SCALE) if args.paper_scale else OfflineConfig()
     overrides = {
         f.name: getattr(args, f.name)
@@ -408,13 +555,16 @@ def config_from_args(args: argparse.Namespace) -> OfflineConfig:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = parse_args(argv)
-    if args.threads:
+    """The command line; a bad option or config field exits 2 with one line, before anything is collected."""
+    try:
+        args = parse_args(argv)
+        config = config_from_args(args)
+    except ValueError as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    if args.threads is not None:
         th.set_num_threads(args.threads)
-    config = config_from_args(args)
-    command = "python -m sb3_alix.analysis.offline " + shlex.join(sys.argv[1:] if argv is None else argv)
-    if args.workers < 1:
-        raise SystemExit(f"--workers must be >= 1, got {args.workers}")
+    command = f"{PROG} " + shlex.join(sys.argv[1:] if argv is None else argv)
     results = run_experiment(
         config, args.cache_dir, command=command.strip(), workers=args.workers, worker_threads=args.threads
     )

@@ -13,12 +13,17 @@ the others; normalisation: :mod:`sb3_alix.evaluation.score_ranges`). Checkpoints
 frames = agent steps x action repeat. A run's value at a checkpoint is the mean return of its last
 evaluation at or before the checkpoint; a run whose last evaluation lies before the checkpoint has no
 value there and is listed under "Missing / partial runs" instead of being averaged.
+
+Every input is checked before anything is read or written: a bad one exits 2 with one line naming the
+option, the value and what is allowed (:func:`check_inputs`), and no ``--out`` folder is made.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+import os
+import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +32,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from sb3_alix.envs.atari import ACTION_REPEAT as ATARI_ACTION_REPEAT
-from sb3_alix.envs.registration import EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
+from sb3_alix.envs.registration import EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS, check_env_id
 from sb3_alix.evaluation import aggregates, score_ranges
 from sb3_alix.evaluation.atari_scores import (
     PAPER_ATARI_SCORES,
@@ -45,8 +50,15 @@ from sb3_alix.evaluation.reference_dmc import (
 )
 from sb3_alix.evaluation.score_ranges import FIXTURE_REFERENCES, REFERENCE_POLICIES, is_atari, is_fixture
 from sb3_alix.runs import EVALUATIONS, MARKER, run_number, seed_folders, zoo_run_dirs
+from sb3_alix.runs.options import SEED_BOUNDS, OneLineParser
+from sb3_alix.runs.validation import AT_LEAST_1, POSITIVE, Bounds, check_algo
 
 matplotlib.use("Agg")
+
+PROG = "python -m sb3_alix.evaluation.report"
+LOG_FOLDERS = (
+    "train.py's log folder (-f; runs in <algo>/<env>_<N>/) or a sweep's --out (<algo>/<env>/seed_<S>/)"
+)
 
 DMC_ACTION_REPEAT = 2
 FIXTURE_ACTION_REPEAT = 1
@@ -519,6 +531,67 @@ def plot_learning_curves(report: Report, path: Path) -> None:
     plt.close(fig)
 
 
+def _check_int(option: str, value: object, bounds: Bounds, what: str = "") -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not bounds.allows(value):
+        raise ValueError(f"{option} {value!r}: must be an int {bounds}{what}")
+
+
+def _check_names(option: str, names: object, check: Callable[[str], object]) -> None:
+    """A non-empty sequence of distinct strings, each passing ``check`` (whose error is prefixed)."""
+    if isinstance(names, str) or not isinstance(names, Sequence) or not names:
+        raise ValueError(f"{option} {names!r}: must be one or more names")
+    for name in names:
+        if not isinstance(name, str):
+            raise ValueError(f"{option} {name!r}: must be a string")
+        try:
+            check(name)
+        except ValueError as error:
+            raise ValueError(f"{option}: {error}") from None
+    repeated = sorted({name for name in names if list(names).count(name) > 1})
+    if repeated:
+        raise ValueError(
+            f"{option} {' '.join(names)}: {', '.join(repeated)} given twice; each must be distinct"
+        )
+
+
+def check_inputs(
+    log_folder: Path,
+    algos: Sequence[str],
+    envs: Sequence[str],
+    out: Path,
+    checkpoints: Sequence[int] | None,
+    action_repeat: int | None,
+    reps: int,
+    seed: int,
+) -> None:
+    """Raise a one-line ValueError naming the option, its value and what is allowed, for the first bad
+    input of :func:`write_report`; reads nothing but the paths' existence."""
+    for option, path in (("--log-folder", log_folder), ("--out", out)):
+        if not isinstance(path, (str, os.PathLike)):
+            raise ValueError(f"{option} {path!r}: must be a path")
+    if not Path(log_folder).is_dir():
+        raise ValueError(f"--log-folder {log_folder}: no such folder; allowed: {LOG_FOLDERS}")
+    if Path(out).exists() and not Path(out).is_dir():
+        raise ValueError(f"--out {out}: is a file; allowed: a folder (made if missing)")
+    _check_names("--algos", algos, check_algo)
+    _check_names("--envs", envs, check_env_id)
+    try:
+        score_ranges.check_supported(list(envs))
+    except ValueError as error:
+        raise ValueError(f"--envs: {error}") from None
+    if checkpoints is not None:
+        if isinstance(checkpoints, str) or not isinstance(checkpoints, Sequence) or not checkpoints:
+            raise ValueError(f"--checkpoints {checkpoints!r}: must be one or more frame counts")
+        for frames in checkpoints:
+            _check_int("--checkpoints", frames, POSITIVE, " (frames)")
+        if len(set(checkpoints)) < len(checkpoints):
+            raise ValueError(f"--checkpoints {' '.join(map(str, checkpoints))}: must be distinct")
+    if action_repeat is not None:
+        _check_int("--action-repeat", action_repeat, AT_LEAST_1)
+    _check_int("--reps", reps, AT_LEAST_1, " (bootstrap resamples)")
+    _check_int("--seed", seed, SEED_BOUNDS)
+
+
 def write_report(
     log_folder: Path,
     algos: Sequence[str],
@@ -532,21 +605,20 @@ def write_report(
     """Write ``report.md`` and its PNG plots into ``out``; returns the path of ``report.md``.
 
     ``action_repeat``: for every env; by default 2 on DMC, 4 on Atari and 1 on the fixtures.
+    Bad inputs (:func:`check_inputs`) and unreadable or absent runs raise a ValueError before ``out``
+    is made.
     """
-    score_ranges.check_supported(list(envs))
-    if action_repeat is not None and action_repeat < 1:
-        raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
-    if reps < 1:
-        raise ValueError(f"reps (bootstrap resamples) must be >= 1, got {reps}")
-    if checkpoints is not None and (not checkpoints or min(checkpoints) <= 0):
-        raise ValueError(f"checkpoints must be positive frame counts, got {list(checkpoints)}")
-    if len(set(algos)) < len(algos) or not algos or not envs:
-        raise ValueError(
-            f"need distinct algos and at least one env, got algos={list(algos)} envs={list(envs)}"
-        )
-    out.mkdir(parents=True, exist_ok=True)
+    check_inputs(log_folder, algos, envs, out, checkpoints, action_repeat, reps, seed)
+    log_folder, out = Path(log_folder), Path(out)
     runs, notes = load_runs(log_folder, algos, envs, action_repeat)
+    if not any(runs.values()):
+        named = " ".join(envs) if len(envs) <= 3 else f"the {len(envs)} --envs"
+        raise ValueError(
+            f"--log-folder {log_folder}: no evaluations of {' '.join(algos)} on {named} in it; "
+            f"allowed: {LOG_FOLDERS}"
+        )
     report = Report(runs, algos, envs, checkpoints)
+    out.mkdir(parents=True, exist_ok=True)
     missing = notes + report.missing
     fixtures = [env for env in envs if is_fixture(env)]
     atari = any(is_atari(env) for env in envs)  # then every env is an Atari game (check_supported)
@@ -674,21 +746,18 @@ def write_report(
     return path
 
 
-def _frames(text: str) -> int:
+def _frames(text: str) -> int | float:
+    """``1e5`` -> 100000; a fraction stays a float (refused by :func:`check_inputs`)."""
     try:
         value = float(text)
     except ValueError as err:
-        raise argparse.ArgumentTypeError(f"checkpoint must be a number of frames, got {text!r}") from err
-    if value <= 0 or value != int(value):
-        raise argparse.ArgumentTypeError(
-            f"checkpoint must be a positive whole number of frames, got {text!r}"
-        )
-    return int(value)
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of frames") from err
+    return int(value) if value.is_integer() else value
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
-    """Command-line entry point; returns the written ``report.md``."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    """Command-line entry point; returns the written ``report.md``. A bad input exits 2 with one line."""
+    parser = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--log-folder", type=Path, required=True)
     parser.add_argument("--algos", nargs="+", required=True)
     parser.add_argument("--envs", nargs="+", default=PAPER_MEDIUM_TASKS + PAPER_HARD_TASKS)
@@ -699,17 +768,21 @@ def main(argv: Sequence[str] | None = None) -> Path:
     )
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    path = write_report(
-        args.log_folder,
-        args.algos,
-        args.envs,
-        args.out,
-        args.checkpoints,
-        args.action_repeat,
-        args.reps,
-        args.seed,
-    )
+    try:
+        args = parser.parse_args(argv)
+        path = write_report(
+            args.log_folder,
+            args.algos,
+            args.envs,
+            args.out,
+            args.checkpoints,
+            args.action_repeat,
+            args.reps,
+            args.seed,
+        )
+    except ValueError as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
     print(path)
     return path
 
