@@ -15,7 +15,7 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from sb3_alix.buffers import FrameStackNStepReplayBuffer
+from sb3_alix.buffers import FrameStackNStepReplayBuffer, ready_to_sample
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.fast_path import check_fast_path
 
@@ -92,10 +92,13 @@ def frame_replay_warning_silenced(algo: OffPolicyAlgorithm) -> Iterator[None]:
         yield
 
 
-def record_updates(logger: Logger, encoder: ALIXCnn, **per_update: list[th.Tensor]) -> None:
-    """Log ``train/<name>``, the mean of each list of per-update scalar tensors, with ``alix/nd`` (the
-    mean ND since the last call) and ``alix/S`` (the radius now, pixels), all read from the device in
-    one transfer: one host synchronisation per ``train()`` call, none per update.
+def record_updates(
+    logger: Logger, encoder: ALIXCnn, prefix: str = "alix", **per_update: list[th.Tensor]
+) -> None:
+    """Log ``train/<name>``, the mean of each list of per-update scalar tensors, with ``<prefix>/nd``
+    (the mean ND since the last call) and ``<prefix>/S`` (the radius now, pixels; ``prefix`` is
+    ``alix`` for the critic's encoder), all read from the device in one transfer: one host
+    synchronisation per ``train()`` call, none per update.
     """
     nd = encoder.nd_probe.pop_mean_nd()
     shift = encoder.adaptive_shift
@@ -107,7 +110,18 @@ def record_updates(logger: Logger, encoder: ALIXCnn, **per_update: list[th.Tenso
         logger.record(f"train/{name}", np.mean(host[start : start + len(values)]))
         start += len(values)
     if nd is not None:
-        logger.record_mean("alix/nd", host[start])
+        logger.record_mean(f"{prefix}/nd", host[start])
         start += 1
     if shift is not None:
-        logger.record("alix/S", host[start])
+        logger.record(f"{prefix}/S", host[start])
+
+
+def announce_replay_refill(algo: OffPolicyAlgorithm, reset_num_timesteps: bool) -> None:
+    """Say once, at ``learn()``, that updates wait for the replay to refill: a loaded model continued
+    (past ``learning_starts``) without its buffer trains only once the buffer can serve a batch."""
+    continuing = not reset_num_timesteps and algo.num_timesteps > algo.learning_starts
+    if algo.verbose >= 1 and continuing and not ready_to_sample(algo.replay_buffer):
+        print(
+            f"{type(algo).__name__}: the replay buffer holds no sampleable transition (a loaded "
+            "model continuing without its buffer?): updates wait until it can serve a batch"
+        )

@@ -32,7 +32,7 @@ from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import Image, Logger
+from stable_baselines3.common.logger import Image
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch import nn
 
@@ -391,20 +391,6 @@ def gather_transitions(
 # --------------------------------------------------------------------------------------------
 # The callbacks
 # --------------------------------------------------------------------------------------------
-class _Renamed:
-    """A logger that records ``alix/<key>`` under ``<prefix>/<key>``, so that
-    :func:`~sb3_alix.agent_setup.record_updates` (the one owner of the key names) logs other encoders."""
-
-    def __init__(self, logger: Logger, prefix: str) -> None:
-        self.logger, self.prefix = logger, prefix
-
-    def record(self, key: str, value: Any, exclude: Any = None) -> None:
-        self.logger.record(key.replace("alix", self.prefix, 1), value, exclude)
-
-    def record_mean(self, key: str, value: Any, exclude: Any = None) -> None:
-        self.logger.record_mean(key.replace("alix", self.prefix, 1), value, exclude)
-
-
 def _module_path(name: str) -> str:
     """``actor.features_extractor`` -> ``actor``: a module's name as a logger key."""
     return name.removesuffix(".features_extractor").replace(".", "/")
@@ -453,7 +439,7 @@ class ALIXLoggingCallback(BaseCallback):
             passes = encoder.nd_probe.backward_passes
             if passes != self._backward_passes[prefix]:
                 self._backward_passes[prefix] = passes
-                record_updates(self.logger if prefix == "alix" else _Renamed(self.logger, prefix), encoder)
+                record_updates(self.logger, encoder, prefix)
 
 
 class ALIXDiagnosticsCallback(ALIXLoggingCallback):

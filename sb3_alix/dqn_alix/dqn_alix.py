@@ -21,6 +21,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_alix.agent_setup import (
+    announce_replay_refill,
     bootstrapped_target,
     frame_replay_warning_silenced,
     record_updates,
@@ -308,12 +309,7 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
         progress_bar: bool = False,
     ):
         tb_log_name = tb_log_name or type(self).__name__
-        if self.verbose >= 1 and not reset_num_timesteps and self.num_timesteps > self.learning_starts:
-            if not ready_to_sample(self.replay_buffer):
-                print(
-                    f"{type(self).__name__}: the replay buffer holds no sampleable transition (a loaded "
-                    "model continuing without its buffer?): updates wait until it can serve a batch"
-                )
+        announce_replay_refill(self, reset_num_timesteps)
         return super().learn(
             total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
         )
