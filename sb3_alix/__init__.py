@@ -3,7 +3,7 @@
 The algorithms, the encoder and the diagnostics callback are importable from the package root, as
 sb3-contrib's are::
 
-    from sb3_alix import TD3ALIX, DQNALIX, ALIXCnn, ALIXDiagnosticsCallback
+    from sb3_alix import TD3ALIX, DQNALIX, ALIXCnn, ALIXDiagnosticsCallback, ALIXLoggingCallback
 
 Importing the package registers the env ids (``dmc-*``, ``atari100k-*``, the fixtures) without
 importing dm_control, MuJoCo or ale-py, and sets ``MUJOCO_GL=egl`` unless the user chose a renderer

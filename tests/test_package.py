@@ -34,11 +34,13 @@ def test_root_exports_the_algorithms_encoder_and_callback():
         TD3LIX,
         ALIXCnn,
         ALIXDiagnosticsCallback,
+        ALIXLoggingCallback,
         DrQV2,
         DrQV2Adaptive,
         TD3NoAug,
     )
     from sb3_alix.callbacks import ALIXDiagnosticsCallback as callback
+    from sb3_alix.callbacks import ALIXLoggingCallback as logging_callback
     from sb3_alix.dqn_alix import DER as der
     from sb3_alix.dqn_alix import DQNALIX as dqn
     from sb3_alix.extractors import ALIXCnn as cnn
@@ -58,8 +60,9 @@ def test_root_exports_the_algorithms_encoder_and_callback():
         DER,
         ALIXCnn,
         ALIXDiagnosticsCallback,
+        ALIXLoggingCallback,
     )
-    defined = (td3, lix, drq, drq_adaptive, noaug, dqn, der, cnn, callback)
+    defined = (td3, lix, drq, drq_adaptive, noaug, dqn, der, cnn, callback, logging_callback)
     assert all(a is b for a, b in zip(exported, defined, strict=True))
     assert sorted(sb3_alix.__all__) == sorted(set(sb3_alix.__all__))
     for name in sb3_alix.__all__:
