@@ -1,11 +1,12 @@
-"""Algorithm x env x seed sweeps of ``train.py`` on Ray, on this machine or on a cluster.
+"""Algorithm x env x seed sweeps of ``train.py`` (``python -m sb3_alix.train``) on Ray, on this machine or
+on a cluster.
 
     python -m sb3_alix.sweep --algos td3_alix td3_noaug --envs pixel-reach --seeds 0 1 --out logs/sweep \\
         [--address auto | ray://HEAD:10001] [--cpus-per-run 1 --gpus-per-run 0.25] [--max-retries 2] \\
         [-- extra train.py arguments, e.g. -n 5000 -params batch_size:64]
 
 Every run's train.py arguments are checked before Ray starts (as train.py checks them). Each run is
-one ``train.py`` subprocess inside a Ray task that holds ``--cpus-per-run`` CPUs and
+one ``python -m sb3_alix.train`` subprocess inside a Ray task that holds ``--cpus-per-run`` CPUs and
 ``--gpus-per-run`` GPUs, with its own train.py log folder (``-f``)::
 
     <out>/<algo>/<env>/seed_<S>/
@@ -47,7 +48,8 @@ from sb3_alix.runs.layout import MARKER
 from sb3_alix.runs.options import parse, prepare
 from sb3_alix.runs.validation import check_algo
 
-TRAIN_SCRIPT = Path(__file__).resolve().parent.parent / "train.py"
+# what every run executes (with the worker's Python): the installed package's module, no file path
+TRAIN_MODULE = "sb3_alix.train"
 # set by the sweep for every run; -uuid would change rl-zoo3's run folder name
 RESERVED_ARGS = ("--algo", "--env", "--seed", "-f", "--log-folder", "-uuid", "--uuid")
 RAY_MISSING = (
@@ -134,21 +136,27 @@ def _tail(text: str) -> str:
     return "\n".join(text.splitlines()[-STDERR_TAIL_LINES:])
 
 
-def run_attempt(spec: RunSpec, out: Path, train_args: list[str], train_script: Path, number: int) -> Attempt:
-    """Run ``train.py`` for ``spec`` (resuming an earlier attempt's checkpoints, else in an emptied run
-    folder); write the marker if it succeeds."""
+def train_command(train_script: Path | None) -> list[str]:
+    """How a run starts train.py: :data:`TRAIN_MODULE`, or a stand-in script (``--train-script``)."""
+    return [sys.executable, *(["-m", TRAIN_MODULE] if train_script is None else [str(train_script)])]
+
+
+def run_attempt(
+    spec: RunSpec, out: Path, train_args: list[str], train_script: Path | None, number: int
+) -> Attempt:
+    """Run train.py (:func:`train_command`) for ``spec`` (resuming an earlier attempt's checkpoints, else
+    in an emptied run folder); write the marker if it succeeds."""
     folder = spec.folder(out)
     args = train_py_args(spec, out, train_args)
     resume_from = resumable_run(spec, out, train_args)
     if resume_from is None:
         shutil.rmtree(folder, ignore_errors=True)
         folder.mkdir(parents=True)
-        cmd = [sys.executable, str(train_script), *args, "--no-progress"]
+        cmd = [*train_command(train_script), *args, "--no-progress"]
     else:
         print(f"{spec}: resuming {resume_from} from its last good checkpoint")
         cmd = [
-            sys.executable,
-            str(train_script),
+            *train_command(train_script),
             "--resume",
             str(resume_from),
             "--resume-fallback",
@@ -207,7 +215,7 @@ def _parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     parser.add_argument("--gpus-per-run", type=float, default=0.0)
     parser.add_argument("--max-retries", type=int, default=2, help="extra attempts for a failed run")
     parser.add_argument(
-        "--train-script", type=Path, default=TRAIN_SCRIPT, help="default: the checkout's train.py"
+        "--train-script", type=Path, help=f"a script run instead of python -m {TRAIN_MODULE} (tests)"
     )
     return parser.parse_args(argv), train_args
 
@@ -230,9 +238,9 @@ def _validate(args: argparse.Namespace, train_args: list[str]) -> None:
     reserved = [a for a in train_args if a.split("=")[0] in RESERVED_ARGS]
     if reserved:
         raise ValueError(f"the sweep sets {', '.join(RESERVED_ARGS)} itself; remove {reserved} after --")
-    if not args.train_script.is_file():
-        raise ValueError(f"train script {args.train_script} does not exist")
-    if args.train_script.resolve() == TRAIN_SCRIPT:  # every run's arguments, checked as train.py does
+    if args.train_script is not None and not args.train_script.is_file():
+        raise ValueError(f"--train-script {args.train_script}: no such file")
+    if args.train_script is None:  # every run's arguments, checked as train.py does
         for algo, env in itertools.product(args.algos, args.envs):
             prepare(parse(train_py_args(RunSpec(algo, env, args.seeds[0]), args.out, train_args)))
 
@@ -344,7 +352,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args, train_args = _parse(list(sys.argv[1:] if argv is None else argv))
     try:
         _validate(args, train_args)
-        out, args.train_script = args.out.resolve(), args.train_script.resolve()
+        out = args.out.resolve()
+        if args.train_script is not None:
+            args.train_script = args.train_script.resolve()
         specs = grid(args.algos, args.envs, args.seeds)
         todo = _pending(specs, out, train_args)
         failed: list[Attempt] = []

@@ -22,7 +22,8 @@ ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
     "dqn_alix": DQNALIX,
     "der": DER,
 }
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
+# the per-key configs, package data (the checkout's root zoo_configs/ links here)
+CONFIG_DIR = Path(__file__).resolve().parent / "zoo_configs"
 
 # keys rl-zoo3's ExperimentManager consumes itself before building the model, with the types it reads
 # (wrappers and callbacks: a class path, or a list / dict of them with their kwargs). Its action noise

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import inspect
 import math
-from pathlib import Path
 
 import gymnasium as gym
 import pytest
@@ -32,9 +31,8 @@ from sb3_alix.envs.registration import (
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.layers import ALIX, LIX, AdaptiveRandomShift, AdaptiveShift, RandomShift
 from sb3_alix.schedules import parse_schedule
-from sb3_alix.zoo import ALGORITHMS
+from sb3_alix.zoo import ALGORITHMS, CONFIG_DIR
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
 DMC_KEYS = ("td3_alix", "td3_lix", "drqv2", "drqv2_adaptive", "td3_noaug")
 ATARI_KEYS = ("dqn_alix", "der")
 

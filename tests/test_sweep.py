@@ -137,20 +137,20 @@ def test_an_attempt_that_left_checkpoints_is_resumed(tmp_path: Path, monkeypatch
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     out, spec = tmp_path / "out", sweep.RunSpec("td3_alix", "pixel-reach", 0)
     args = [*TINY, "--checkpoint-freq", "100"]
-    assert sweep.run_attempt(spec, out, args, sweep.TRAIN_SCRIPT, 1).error == ""
+    assert sweep.run_attempt(spec, out, args, None, 1).error == ""
     zoo_dir = spec.folder(out) / "td3_alix" / "pixel-reach_1"
     (zoo_dir / "pixel-reach.zip").unlink()  # as if it had crashed after its last checkpoint
     (spec.folder(out) / sweep.MARKER).unlink()
     assert sweep.resumable_run(spec, out, args) == zoo_dir
     assert sweep.resumable_run(spec, out, [*args, "--eval-episodes", "2"]) is None
-    done = sweep.run_attempt(spec, out, args, sweep.TRAIN_SCRIPT, 2)
+    done = sweep.run_attempt(spec, out, args, None, 2)
     assert done.error == "", done.stderr_tail
     assert "at step 200 of 300" in (spec.folder(out) / "train.log").read_text()
     assert list(np.load(zoo_dir / "evaluations.npz")["timesteps"]) == [150, 300]
     # finished, but stopped before its marker: marked without training again (train.py refuses)
     (spec.folder(out) / sweep.MARKER).unlink()
     model = (zoo_dir / "pixel-reach.zip").read_bytes()
-    again = sweep.run_attempt(spec, out, args, sweep.TRAIN_SCRIPT, 3)
+    again = sweep.run_attempt(spec, out, args, None, 3)
     assert again.error == "" and sweep.read_marker(spec, out)["attempt"] == 3
     assert (zoo_dir / "pixel-reach.zip").read_bytes() == model
 
@@ -236,7 +236,16 @@ def test_docs_discrete_example_runs_as_written(tmp_path: Path, monkeypatch) -> N
     tiny = ["-n", "120", *train_args[2:]]
     tiny.insert(tiny.index("batch_size:32") + 1, "learning_starts:60")
     tiny[tiny.index("--eval-freq") + 1], tiny[tiny.index("--eval-episodes") + 1] = "60", "1"
-    attempt = sweep.run_attempt(
-        sweep.RunSpec("der", "pixel-reach-discrete", 0), tmp_path, tiny, sweep.TRAIN_SCRIPT, 1
-    )
+    attempt = sweep.run_attempt(sweep.RunSpec("der", "pixel-reach-discrete", 0), tmp_path, tiny, None, 1)
     assert attempt.error == "", attempt.stderr_tail
+
+
+def test_runs_launch_the_installed_module_or_a_stand_in_script(
+    tmp_path: Path, fake_train: Path, capsys
+) -> None:
+    assert sweep.train_command(None) == [sys.executable, "-m", "sb3_alix.train"]
+    assert sweep.train_command(fake_train) == [sys.executable, str(fake_train)]
+    missing = tmp_path / "nope.py"
+    argv = _sweep_args(tmp_path / "out", ["td3_alix"], "pixel-reach", [0])
+    assert sweep.main([*argv, "--train-script", str(missing)]) == 2
+    assert capsys.readouterr().err == f"sweep: error: --train-script {missing}: no such file\n"
