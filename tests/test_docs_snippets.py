@@ -54,7 +54,11 @@ LINKED = [
     "pyproject.toml",
     "README.md",
 ]
-SLOW_COMMANDS = re.compile(r"train\.py|sb3_alix\.sweep|sb3_alix\.analysis\.offline|benchmarks/")
+# train.py, the module it shims and its console script
+TRAIN_COMMAND = re.compile(r"(^|/)train\.py$|^sb3_alix\.train$|(^|/)sb3-alix-train$")
+SLOW_COMMANDS = re.compile(
+    r"train\.py|sb3_alix\.train\b|sb3-alix-train|sb3_alix\.sweep|sb3_alix\.analysis\.offline|benchmarks/"
+)
 SLOW_PYTHON = re.compile(r"\.learn\(|evaluate_policy\(")
 TIMEOUT = 1800
 FENCE = re.compile(r"^( *)(`{3,})\s*([\w+-]*)")
@@ -149,6 +153,7 @@ BENCHMARKS_TINY = {
     "bench_dqn": "--steps 4 --repeats 1 --learning-starts 8",
     "bench_envs": "--steps 4 --rounds 1",
     "bench_replay": "--size 500 --batch 8 --repeats 1",
+    "bench_checkpoint": "--capacity 2000 --steps 10 100 --after 5 --image-size 16 --hidden-dim 32",
 }
 
 
@@ -169,8 +174,8 @@ def shell_command(line: str) -> str:
         tokens = ["pip", "install", "--dry-run", "--no-deps", "--no-build-isolation", *tokens[2:]]
     elif "tensorboard" in text:
         tokens = [*tokens, "--inspect"]  # reads the logs and exits instead of serving
-    elif "train.py" in text:
-        at = next(i for i, t in enumerate(tokens) if t.endswith("train.py")) + 1
+    elif any(TRAIN_COMMAND.search(t) for t in tokens):
+        at = next(i for i, t in enumerate(tokens) if TRAIN_COMMAND.search(t)) + 1
         tokens = tokens[:at] + _tiny_train_args(tokens[at:])
         if "--resume" in tokens and "--force" not in tokens:
             tokens = [*_killed_first(tokens), *tokens]
@@ -346,6 +351,8 @@ def test_budget_rewrites():
         shell_command("python train.py --resume logs/a/x_1/checkpoints/step_0000300000")
         == "rm -f logs/a/x_1/x.zip && python train.py --resume logs/a/x_1/checkpoints/step_0000000016"
     )
+    for entry in ("python -m sb3_alix.train", "sb3-alix-train"):
+        assert shell_command(f"{entry} --algo td3_alix").startswith(f"{entry} --algo td3_alix -n 32 ")
     assert shell_command("make test  # the suite") == "make -n test"
     tiny = python_script(
         Block(REPO, 0, "python", "m = SAC('CnnPolicy', env, buffer_size=10**6)\nm.learn(100_000)")

@@ -191,7 +191,12 @@ def _zoo_options(parser: argparse.ArgumentParser) -> None:
     add("--env-kwargs", nargs="+", action=PythonValues, help="key:value pairs for the env")
     add("--eval-env-kwargs", nargs="+", action=PythonValues, help="key:value pairs for the evaluation env")
     add("-params", "--hyperparams", nargs="+", action=PythonValues, help="key:value hyperparameter overrides")
-    add("-conf", "--conf-file", default=None, help="YAML config (default zoo_configs/<algo>.yml)")
+    add(
+        "-conf",
+        "--conf-file",
+        default=None,
+        help="YAML config (default: the package's zoo_configs/<algo>.yml)",
+    )
     add("-uuid", "--uuid", action="store_true")
     add("--track", action="store_true", help="track with Weights & Biases (pip install wandb)")
     add("--wandb-project-name", default="sb3")
