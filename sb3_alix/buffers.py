@@ -46,6 +46,13 @@ than ``n`` then give no samples.
 closed by marking its last stored transition truncated, so its targets bootstrap from its last
 ``next_obs`` and never run into the next episode.
 
+Saving: a pickle holds what the buffer holds, the slot rows and per-slot arrays up to :meth:`size` and the
+start ring's rows in use, rebuilt to the full capacity on load (a buffer pickled whole by an earlier
+version loads too). A checkpoint (:mod:`sb3_alix.checkpoints`) pickles it without its frames
+(:class:`SegmentedPickle`): they go to segment files (:class:`FrameSegment`), each of the frames added
+since the previous one (:meth:`write_segment`); a segment stays needed while a stored frame is in it
+(:meth:`live_segments`), and loading applies them oldest first, later ones overwriting reused rows.
+
 On a CUDA device the sampled batch is built in pinned (page-locked) host memory, the stacks gathered
 straight into it, and copied to the device without blocking the host (:class:`PinnedStaging`); on the
 CPU the tensors share the sampled numpy arrays' memory, as SB3's ``to_torch(copy=False)``. The frames
@@ -55,6 +62,10 @@ stay in host memory on every device.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -65,6 +76,7 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+_SEGMENTS_FOLDER: ContextVar[Path | None] = ContextVar("segments_folder", default=None)
 REDRAW_ROUNDS = 8  # rejection rounds of sample() before it draws from the exact sampleable set
 RECENT_SLOTS = 64  # newest slots can_sample() checks before the whole buffer
 
@@ -129,6 +141,59 @@ class PinnedStaging:
         staged = self.buffer(name, array.shape, array.dtype)
         staged.array[...] = array
         return staged.to(self.device)
+
+
+class FrameSegment(NamedTuple):
+    """One file of a buffer's frames (:meth:`FrameStackNStepReplayBuffer.write_segment`), a ``.npy`` array
+    ``(rows, c, H, W)``: the slot rows of adds ``[first, stop)`` (add ``t`` is in row ``t % B``) of every
+    env, add-major, then each env's start frames of its episodes ``[first_starts[e], stop_starts[e])``."""
+
+    name: str
+    first: int
+    stop: int
+    first_starts: tuple[int, ...]
+    stop_starts: tuple[int, ...]
+
+
+@contextmanager
+def segments_in(folder: str | Path) -> Iterator[None]:
+    """Inside the block, a buffer unpickled from :class:`SegmentedPickle` reads its segments from ``folder``
+    (e.g. a copied checkpoint) instead of the folder they were written to."""
+    token = _SEGMENTS_FOLDER.set(Path(folder))
+    try:
+        yield
+    finally:
+        _SEGMENTS_FOLDER.reset(token)
+
+
+class SegmentedPickle:
+    """Pickles ``buffer`` without its frames: unpickling rebuilds it and reads them from ``segments`` (oldest
+    first, later ones overwriting rows) in ``folder``, or in the folder of :func:`segments_in`."""
+
+    def __init__(self, buffer: FrameStackNStepReplayBuffer, segments: tuple[FrameSegment, ...], folder: Path):
+        self.buffer, self.segments, self.folder = buffer, tuple(segments), Path(folder).absolute()
+
+    def __reduce__(self) -> tuple:
+        state = self.buffer.__getstate__()
+        state["frames"], state["_start_frames"] = state["frames"][:0], state["_start_frames"][:0]
+        state["frame_segments"], state["segments_folder"] = self.segments, self.folder
+        return _unpickle_segmented, (type(self.buffer), state)
+
+
+def _unpickle_segmented(cls: type, state: dict[str, Any]) -> FrameStackNStepReplayBuffer:
+    buffer = cls.__new__(cls)
+    buffer.__setstate__(state)
+    buffer.segments_folder = _SEGMENTS_FOLDER.get() or buffer.segments_folder
+    buffer.read_segments()
+    return buffer
+
+
+def _ring_ranges(first: int, stop: int, size: int) -> list[tuple[int, int]]:
+    """The rows ``t % size`` of ``t`` in ``[first, stop)`` (at most ``size`` of them) as contiguous ranges."""
+    if stop <= first:
+        return []
+    a, b = first % size, (stop - 1) % size + 1
+    return [(a, b)] if a < b else [(a, size), (0, b)]
 
 
 class FrameStackNStepReplayBuffer(ReplayBuffer):
@@ -245,11 +310,110 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         self._step = np.zeros(n_envs, dtype=np.int64)
         self._start_id = np.zeros(n_envs, dtype=np.int64)
         self._n_starts = np.zeros(n_envs, dtype=np.int64)
+        self._added = 0  # add() calls since the last reset(): add t wrote slot row t % B
+        # the segment files the frames were last saved in (checkpoints), oldest first, and their folder
+        self.frame_segments: tuple[FrameSegment, ...] = ()
+        self.segments_folder: Path | None = None
         self._staging: PinnedStaging | None = None
 
+    # per-slot arrays, pickled up to size()
+    SLOT_ARRAYS: tuple[str, ...] = (
+        "actions",
+        "rewards",
+        "dones",
+        "timeouts",
+        "episode_steps",
+        "episode_start_ids",
+    )
+
+    def stored_start_rows(self) -> int:
+        """Rows of the start ring in use (from row ``B``): those of the env with the most episodes."""
+        return min(int(self._n_starts.max(initial=0)), self.n_start_frames)
+
     def __getstate__(self) -> dict[str, Any]:
-        # pinned buffers and CUDA events are not picklable; the staging is rebuilt on the next sample
-        return {**self.__dict__, "_staging": None}
+        """The buffer as what it holds: slot rows and per-slot arrays up to :meth:`size`, the start ring's
+        rows in use (:meth:`stored_start_rows`); :meth:`__setstate__` rebuilds the full capacity. Pinned
+        buffers and CUDA events are not picklable: the staging is rebuilt on the next sample."""
+        slots = self.size()
+        state = {**self.__dict__, "_staging": None}
+        for name in self.SLOT_ARRAYS:
+            state[name] = getattr(self, name)[:slots]
+        state["frames"] = self.frames[:slots]
+        state["_start_frames"] = self.frames[self.buffer_size : self.buffer_size + self.stored_start_rows()]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Rebuild the full-capacity arrays (zeros past the stored rows) of a :meth:`__getstate__` state;
+        a state pickled whole (before saves held only the stored rows) is taken as it is."""
+        state = dict(state)
+        if "_start_frames" in state:
+            size = state["buffer_size"]
+            for name in (*type(self).SLOT_ARRAYS, "frames"):
+                stored = state[name]
+                rows = size + state["n_start_frames"] if name == "frames" else size
+                state[name] = np.zeros((rows, *stored.shape[1:]), dtype=stored.dtype)
+                state[name][: len(stored)] = stored
+            starts = state.pop("_start_frames")
+            state["frames"][size : size + len(starts)] = starts
+        else:
+            state.setdefault("_added", state["buffer_size"] + state["pos"] if state["full"] else state["pos"])
+            state.setdefault("frame_segments", ())
+            state.setdefault("segments_folder", None)
+        self.__dict__.update(state)
+
+    def live_segments(self) -> tuple[FrameSegment, ...]:
+        """Those of :attr:`frame_segments` that still hold a stored frame (later adds overwrite rows)."""
+        slots_from = self._added - self.buffer_size
+        starts_from = self._n_starts - self.n_start_frames
+        return tuple(
+            s
+            for s in self.frame_segments
+            if slots_from < s.stop > s.first
+            or any(b > max(a, n) for a, b, n in zip(s.first_starts, s.stop_starts, starts_from, strict=True))
+        )
+
+    def write_segment(self, folder: str | Path, after: tuple[FrameSegment, ...] = ()) -> FrameSegment:
+        """Write the frames stored since the newest of the segments ``after`` (all stored frames when none) to
+        a new file ``frames_<first>-<stop>.npy`` in ``folder``; returns its :class:`FrameSegment`."""
+        first = after[-1].stop if after else 0
+        first_starts = np.array(after[-1].stop_starts if after else [0] * self.n_envs, dtype=np.int64)
+        first = max(first, self._added - self.size())
+        first_starts = np.maximum(first_starts, self._n_starts - self.n_start_frames)
+        slot_rows = max(self._added - first, 0) * self.n_envs
+        name = f"frames_{first:010d}-{self._added:010d}.npy"
+        out = np.lib.format.open_memmap(
+            Path(folder, name), mode="w+", dtype=self.frames.dtype,
+            shape=(slot_rows + int((self._n_starts - first_starts).sum()), *self.frame_shape),
+        )  # fmt: skip
+        row = 0
+        for a, b in _ring_ranges(first, self._added, self.buffer_size):
+            out[row : row + (b - a) * self.n_envs] = self.frames[a:b].reshape(-1, *self.frame_shape)
+            row += (b - a) * self.n_envs
+        for env, (a, b) in enumerate(zip(first_starts, self._n_starts, strict=True)):
+            ids = np.arange(a, b)
+            out[row : row + len(ids)] = self.frames[self.buffer_size + ids % self.n_start_frames, env]
+            row += len(ids)
+        out.flush()
+        del out
+        return FrameSegment(
+            name, first, self._added, tuple(first_starts.tolist()), tuple(self._n_starts.tolist())
+        )
+
+    def read_segments(self) -> None:
+        """Fill :attr:`frames` from :attr:`frame_segments` in :attr:`segments_folder`, oldest first."""
+        for segment in self.frame_segments:
+            data = np.load(Path(self.segments_folder, segment.name), mmap_mode="r")
+            row = 0
+            for a, b in _ring_ranges(segment.first, segment.stop, self.buffer_size):
+                self.frames[a:b] = data[row : row + (b - a) * self.n_envs].reshape(
+                    b - a, self.n_envs, *self.frame_shape
+                )
+                row += (b - a) * self.n_envs
+            for env, (a, b) in enumerate(zip(segment.first_starts, segment.stop_starts, strict=True)):
+                self.frames[self.buffer_size + np.arange(a, b) % self.n_start_frames, env] = data[
+                    row : row + b - a
+                ]
+                row += b - a
 
     @property
     def staging(self) -> PinnedStaging | None:
@@ -305,6 +469,8 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         super().reset()
         self._episode_open[:] = False
         self._n_starts[:] = 0
+        self._added = 0
+        self.frame_segments = ()
 
     def add(
         self,
@@ -368,6 +534,7 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         self._episode_open = ~(done | truncated)
         self._last_next_obs[:] = next_obs
 
+        self._added += 1
         self.pos += 1
         if self.pos == self.buffer_size:
             self.full = True
@@ -560,6 +727,8 @@ class PrioritizedFrameStackNStepReplayBuffer(FrameStackNStepReplayBuffer):
     :param beta: importance-sampling exponent; the algorithm anneals it (0.4 -> 1 in DER).
     :param priority_eps: added to ``|priority|`` so that no stored transition has probability 0.
     """
+
+    SLOT_ARRAYS = (*FrameStackNStepReplayBuffer.SLOT_ARRAYS, "priorities")
 
     def __init__(
         self,

@@ -6,7 +6,11 @@ A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` (p
 * ``model.zip``: SB3's save: the policy (with A-LIX's S and its Adam moments, which are buffers), every
   optimizer, and the algorithm's attributes (step and update counters, the schedules' progress, the
   action space with its RNG, the last observation);
-* ``replay_buffer.pkl``: the replay buffer (``save_replay_buffer``);
+* ``replay_buffer.pkl``: the replay buffer (``save_replay_buffer``); for our
+  :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer` without its frames, which are in
+  ``frames_<first add>-<stop add>.npy`` segment files (:class:`~sb3_alix.buffers.FrameSegment`): each
+  checkpoint writes one of the frames added since the previous checkpoint and hard-links the previous
+  segments that still hold stored frames (a segment's disk space goes with the last checkpoint linking it);
 * ``run_state.pkl``: global RNG states, env episodes in progress, callback counters and evaluation
   history (:mod:`sb3_alix.run_state`);
 * ``manifest.json``, written last: the step and each file's size and SHA-256.
@@ -32,11 +36,13 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.utils import check_for_correct_spaces
 
 from sb3_alix import run_state
+from sb3_alix.buffers import FrameSegment, FrameStackNStepReplayBuffer, SegmentedPickle, segments_in
 from sb3_alix.runs import layout
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 from sb3_alix.saving import fsync
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 1: the replay buffer pickled whole (still read)
+READ_FORMATS = (1, 2)
 MANIFEST = "manifest.json"
 
 
@@ -64,6 +70,11 @@ def read_manifest(checkpoint: str | Path) -> dict[str, Any]:
         ) from error
     except (ValueError, KeyError, TypeError, AttributeError) as error:
         raise CheckpointError(f"checkpoint file {manifest_path} is corrupted: {error}") from error
+    if manifest.get("format") not in READ_FORMATS:
+        raise CheckpointError(
+            f"checkpoint {checkpoint} has format {manifest.get('format')!r}; this version reads formats "
+            f"{', '.join(map(str, READ_FORMATS))}"
+        )
     return manifest
 
 
@@ -128,7 +139,14 @@ def save_checkpoint(
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir()
     model.save(partial / "model.zip")
-    if getattr(model, "replay_buffer", None) is not None:
+    buffer = getattr(model, "replay_buffer", None)
+    linked: dict[str, Any] = {}
+    if isinstance(buffer, FrameStackNStepReplayBuffer):
+        segments, linked = _link_segments(buffer, partial)
+        segments = (*segments, buffer.write_segment(partial, after=segments))
+        with open(partial / "replay_buffer.pkl", "wb") as file:
+            pickle.dump(SegmentedPickle(buffer, segments, final), file, protocol=pickle.HIGHEST_PROTOCOL)
+    elif buffer is not None:
         model.save_replay_buffer(partial / "replay_buffer.pkl")
     state = {
         "rng": run_state.rng_state(),
@@ -137,10 +155,11 @@ def save_checkpoint(
     }
     with open(partial / "run_state.pkl", "wb") as file:
         pickle.dump(state, file, protocol=pickle.HIGHEST_PROTOCOL)
-    files = {}
+    files = dict(linked)
     for path in sorted(partial.iterdir()):
-        fsync(path)
-        files[path.name] = {"bytes": path.stat().st_size, "sha256": _sha256(path)}
+        if path.name not in linked:
+            fsync(path)
+            files[path.name] = {"bytes": path.stat().st_size, "sha256": _sha256(path)}
     manifest = {
         "format": FORMAT_VERSION,
         "num_timesteps": model.num_timesteps,
@@ -154,9 +173,33 @@ def save_checkpoint(
         shutil.rmtree(final)
     os.rename(partial, final)
     fsync(folder)
+    if isinstance(buffer, FrameStackNStepReplayBuffer):
+        buffer.frame_segments, buffer.segments_folder = segments, final
     for old in layout.list_checkpoints(folder)[: -max(keep, 1)]:
         shutil.rmtree(old)
     return final
+
+
+def _link_segments(
+    buffer: FrameStackNStepReplayBuffer, partial: Path
+) -> tuple[tuple[FrameSegment, ...], dict[str, Any]]:
+    """Hard-link into ``partial`` the buffer's live segments from the checkpoint they are in, with their
+    manifest entries (not hashed again); none if that checkpoint or one of them is gone (or the file
+    system has no hard links): the new segment then holds every stored frame."""
+    live = buffer.live_segments()
+    if not live:
+        return (), {}
+    source = Path(buffer.segments_folder)
+    try:
+        entries = read_manifest(source)["files"]
+        linked = {segment.name: entries[segment.name] for segment in live}
+        for name in linked:
+            os.link(source / name, partial / name)
+    except (CheckpointError, KeyError, OSError):
+        for segment in live:
+            (partial / segment.name).unlink(missing_ok=True)
+        return (), {}
+    return live, linked
 
 
 def restore_checkpoint(
@@ -185,7 +228,8 @@ def restore_checkpoint(
         if variable is not None:
             _recursive_getattr(model, name).data.copy_(variable.data)
     if (checkpoint / "replay_buffer.pkl").is_file():
-        model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+        with segments_in(checkpoint):  # where the checkpoint is now (a copied run's)
+            model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
     with open(checkpoint / "run_state.pkl", "rb") as file:
         state = pickle.load(file)
     if state["env"] is not None:

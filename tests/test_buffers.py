@@ -619,6 +619,67 @@ def test_pickle_round_trip_identical_samples():
     assert_same_samples(a, b, FIELDS + ("discounts",))
 
 
+HW = 12  # frames large enough that a pickle's size is mostly frames
+
+
+def filled(cls, n_envs, n_adds, size=40, seed=0):
+    """A buffer of ``size`` transitions per env, fed ``n_adds`` steps of ``StackedEnvs`` (``size`` and
+    fewer steps leave it partly filled; more wrap its ring)."""
+    buf = cls(size * n_envs, image_space(3, 3, HW), ACTIONS, "cpu", n_envs, n_steps=3, frame_stack=3,
+              min_episode_length=4)  # fmt: skip
+    sim = StackedEnvs(np.random.default_rng(seed), n_envs, 3, 3, max_len=8, hw=HW, p_interrupt=0.1)
+    for _ in range(n_adds):
+        buf.add(*sim.step()[0])
+    return buf, sim
+
+
+@pytest.mark.parametrize("cls", BUFFER_CLASSES)
+@pytest.mark.parametrize("n_envs", [1, 3])
+@pytest.mark.parametrize("n_adds", [25, 97], ids=["partial", "wrapped"])
+def test_pickle_holds_the_stored_rows_and_samples_bitwise_as_the_original(cls, n_envs, n_adds):
+    buf, sim = filled(cls, n_envs, n_adds)
+    if cls is PrioritizedFrameStackNStepReplayBuffer:
+        np.random.seed(3)
+        buf.update_priorities(
+            *np.divmod(np.arange(buf.size() * n_envs), n_envs), np.random.rand(buf.size() * n_envs)
+        )
+    data = pickle.dumps(buf)
+    copy = pickle.loads(data)
+    for name, value in vars(buf).items():
+        if isinstance(value, np.ndarray):
+            assert np.array_equal(value, getattr(copy, name)), name
+    empty = filled(cls, n_envs, 0)[0]
+    stored = (buf.size() + buf.stored_start_rows()) * n_envs * math.prod(buf.frame_shape)
+    stored += sum(getattr(buf, name)[: buf.size()].nbytes for name in cls.SLOT_ARRAYS)
+    assert stored <= len(data) - len(pickle.dumps(empty)) < stored + 1000  # what it holds, not its capacity
+    for other in (buf, copy):  # both keep writing the same steps and sample the same batches
+        again = StackedEnvs(np.random.default_rng(9), n_envs, 3, 3, max_len=8, hw=HW)
+        again.__dict__.update({k: v.copy() if isinstance(v, np.ndarray) else v for k, v in vars(sim).items()
+                               if k != "rng"})  # fmt: skip
+        for _ in range(30):
+            other.add(*again.step()[0])
+        np.random.seed(0)
+        batches = [other.sample(64) for _ in range(3)]
+        if other is buf:
+            expected = batches
+    for a, b in zip(expected, batches, strict=True):
+        assert_same_samples(
+            a, b, FIELDS + ("discounts",) + (("weights",) if cls is not FrameStackNStepReplayBuffer else ())
+        )
+
+
+def test_buffer_pickled_whole_still_loads():
+    """A buffer pickled before pickles held only the stored rows: every array at full capacity."""
+    buf, _ = filled(FrameStackNStepReplayBuffer, 2, 60)
+    whole = {**vars(buf), "_staging": None}
+    copy = FrameStackNStepReplayBuffer.__new__(FrameStackNStepReplayBuffer)
+    copy.__setstate__(pickle.loads(pickle.dumps(whole)))
+    np.random.seed(0)
+    a = buf.sample(64)
+    np.random.seed(0)
+    assert_same_samples(a, copy.sample(64), FIELDS + ("discounts",))
+
+
 def test_cpu_batches_share_the_sampled_arrays():
     """On the CPU no staging: each batch entry is the sampled numpy array itself (SB3's ``to_torch(copy=False)``)."""
     ours, _ = fill_with_sb3(3, n_adds=25)
