@@ -50,8 +50,9 @@ Saving: a pickle holds what the buffer holds, the slot rows and per-slot arrays 
 start ring's rows in use, rebuilt to the full capacity on load (a buffer pickled whole by an earlier
 version loads too). A checkpoint (:mod:`sb3_alix.checkpoints`) pickles it without its frames
 (:class:`SegmentedPickle`): they go to segment files (:class:`FrameSegment`), each of the frames added
-since the previous one (:meth:`write_segment`); a segment stays needed while a stored frame is in it
-(:meth:`live_segments`), and loading applies them oldest first, later ones overwriting reused rows.
+since the previous one (:meth:`write_segment`); a segment stays needed while a stored transition may read
+a frame in it (:meth:`live_segments`), and loading applies them oldest first, later ones overwriting
+reused rows (start-ring rows that no stored transition reads may then differ from the original's).
 
 On a CUDA device the sampled batch is built in pinned (page-locked) host memory, the stacks gathered
 straight into it, and copied to the device without blocking the host (:class:`PinnedStaging`); on the
@@ -159,7 +160,7 @@ class FrameSegment(NamedTuple):
 def segments_in(folder: str | Path) -> Iterator[None]:
     """Inside the block, a buffer unpickled from :class:`SegmentedPickle` reads its segments from ``folder``
     (e.g. a copied checkpoint) instead of the folder they were written to."""
-    token = _SEGMENTS_FOLDER.set(Path(folder))
+    token = _SEGMENTS_FOLDER.set(Path(folder).absolute())
     try:
         yield
     finally:
@@ -361,10 +362,19 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
             state.setdefault("segments_folder", None)
         self.__dict__.update(state)
 
+    def needed_starts(self) -> np.ndarray:
+        """Per env, the first episode whose start frame a stored transition may read: the oldest stored
+        slot's (start frames of older episodes can stay in the ring, unread, when episodes are long)."""
+        if self.size() == 0:
+            return self._n_starts.copy()
+        oldest = self.pos if self.full else 0
+        return np.maximum(self.episode_start_ids[oldest], self._n_starts - self.n_start_frames)
+
     def live_segments(self) -> tuple[FrameSegment, ...]:
-        """Those of :attr:`frame_segments` that still hold a stored frame (later adds overwrite rows)."""
+        """Those of :attr:`frame_segments` that still hold a frame a stored transition may read (later adds
+        overwrite slot rows; older episodes' start frames are no longer read)."""
         slots_from = self._added - self.buffer_size
-        starts_from = self._n_starts - self.n_start_frames
+        starts_from = self.needed_starts()
         return tuple(
             s
             for s in self.frame_segments
@@ -378,7 +388,7 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         first = after[-1].stop if after else 0
         first_starts = np.array(after[-1].stop_starts if after else [0] * self.n_envs, dtype=np.int64)
         first = max(first, self._added - self.size())
-        first_starts = np.maximum(first_starts, self._n_starts - self.n_start_frames)
+        first_starts = np.maximum(first_starts, self.needed_starts())
         slot_rows = max(self._added - first, 0) * self.n_envs
         name = f"frames_{first:010d}-{self._added:010d}.npy"
         out = np.lib.format.open_memmap(

@@ -33,8 +33,15 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def assert_same_buffer(a: FrameStackNStepReplayBuffer, b: FrameStackNStepReplayBuffer) -> None:
-    """Every array of the two buffers bitwise equal, and the same batches under the same numpy seed."""
+    """Every array of the two buffers bitwise equal (of the start ring, the rows a stored transition may
+    read), and the same batches under the same numpy seed."""
+    assert np.array_equal(a.frames[: a.buffer_size], b.frames[: b.buffer_size])
+    for env, (first, stop) in enumerate(zip(a.needed_starts(), a._n_starts, strict=True)):
+        rows = a.buffer_size + np.arange(first, stop) % a.n_start_frames
+        assert np.array_equal(a.frames[rows, env], b.frames[rows, env]), f"start frames of env {env}"
     for name, value in vars(a).items():
+        if name == "frames":
+            continue
         if isinstance(value, np.ndarray):
             assert np.array_equal(value, getattr(b, name)), name
         elif name not in (
@@ -70,14 +77,16 @@ def test_segments_rebuild_the_buffer_bitwise_through_wraps(cls, n_envs, tmp_path
         live = buf.live_segments()
         assert set(live) <= set(buf.frame_segments)
         new = buf.write_segment(tmp_path, after=live)
-        starts = np.minimum(buf._n_starts - np.maximum(starts_before, 0), buf.n_start_frames)
+        starts = buf._n_starts - np.maximum(starts_before, buf.needed_starts())
         assert os.path.getsize(tmp_path / new.name) - 128 == (min(adds, 40) * n_envs + starts.sum()) * frame
         segments = (*live, new)
         copy = pickle.loads(pickle.dumps(SegmentedPickle(buf, segments, tmp_path)))
         assert copy.frame_segments == segments and copy.segments_folder == tmp_path
         buf.frame_segments, buf.segments_folder = segments, tmp_path
         assert_same_buffer(buf, copy)
-    assert len(buf.frame_segments) < 7  # the segments before the 60 adds no longer hold a stored frame
+    # the segments before the 60 adds hold no frame a stored transition reads (their start frames stay
+    # in the ring: episodes are longer than min_episode_length)
+    assert len(buf.frame_segments) <= 3
 
 
 def build(folder: Path, buffer_size: int):
