@@ -27,17 +27,16 @@ _default_renderer(_os.environ)
 
 import sb3_alix.envs  # noqa: E402,F401  (registers the gymnasium ids)
 from sb3_alix.callbacks import ALIXDiagnosticsCallback, ALIXLoggingCallback  # noqa: E402
+from sb3_alix.common.recipes import PRESETS  # noqa: E402
 from sb3_alix.dqn_alix import DER, DQNALIX  # noqa: E402
 from sb3_alix.extractors import ALIXCnn  # noqa: E402
 from sb3_alix.layers import (  # noqa: E402
     ALIX,
     LIX,
-    PRESETS,
     AdaptiveRandomShift,
     AdaptiveShift,
     NDProbe,
     RandomShift,
-    dual_updates_paused,
     lix_shift,
     nd_score,
     regularization,
@@ -64,7 +63,6 @@ __all__ = [
     "NDProbe",
     "RandomShift",
     "TD3NoAug",
-    "dual_updates_paused",
     "lix_shift",
     "nd_score",
     "regularization",

@@ -30,7 +30,7 @@ import torch as th
 from torch import nn
 
 from sb3_alix.extractors import ALIXCnn
-from sb3_alix.layers import dual_updates_paused, nd_score, regularization
+from sb3_alix.layers import nd_score, regularization
 
 __all__ = [
     "Critic",
@@ -274,7 +274,7 @@ class CriticMeasurement:
     feature map (ND, ``nd_features_released``, the images) is taken through the same map, or with
     ``regularize=True`` through the map with the regularisers active (LIX mixing, shifts), as training
     back-propagates through it. Measuring never changes training: modes are restored module by module,
-    ``S`` never moves (:func:`~sb3_alix.layers.dual_updates_paused`), the global torch RNG is forked
+    ``S`` never moves (the encoder's ``dual_steps_paused``), the global torch RNG is forked
     and seeded (``seed`` + measurement index), gradients are taken with ``torch.autograd.grad``
     w.r.t. the feature map and the input only.
 
@@ -317,13 +317,13 @@ class CriticMeasurement:
 
     def measure(self, critic: Critic) -> Measurement:
         """Measure ``critic`` now (see the class docstring for what is held fixed)."""
-        with self._isolated(critic.module):
+        with self._isolated(critic.module, critic.encoder):
             result = self._compute(critic)
         self.n_measurements += 1
         return result
 
     @contextlib.contextmanager
-    def _isolated(self, module: nn.Module) -> Iterator[None]:
+    def _isolated(self, module: nn.Module, encoder: ALIXCnn | None = None) -> Iterator[None]:
         modes = [(m, m.training) for m in module.modules()]
         device = self.batch.observations.device
         cuda = [device.index or 0] if device.type == "cuda" else []
@@ -333,7 +333,7 @@ class CriticMeasurement:
                 if cuda:
                     th.cuda.manual_seed(self.seed + self.n_measurements)
                 module.train(False)
-                with dual_updates_paused():
+                with encoder.dual_steps_paused() if encoder is not None else contextlib.nullcontext():
                     yield
         finally:
             for m, mode in modes:

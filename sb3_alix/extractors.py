@@ -4,7 +4,9 @@ Drop it into any SB3 policy::
 
     SAC("CnnPolicy", env, policy_kwargs=dict(features_extractor_class=ALIXCnn))
 
-``S`` adapts during ``learn()`` without any change to the algorithm (see :mod:`sb3_alix.layers`).
+``S`` adapts during ``learn()`` without any change to the algorithm: the encoder's probe steps it inside
+the critic's backward (``dual_step_in_backward``). Our agents build it with that off and call
+:meth:`ALIXCnn.dual_step` in their ``train()`` (see :mod:`sb3_alix.layers`).
 
 Observations enter through :meth:`ALIXCnn.preprocess`, the one place pixels are scaled for every
 agent of this package: stored ``uint8`` pixels become ``x / 255 - 0.5``. Stock SB3 policies hand
@@ -14,6 +16,9 @@ floats are only centred.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import gymnasium as gym
 import numpy as np
 import torch as th
@@ -21,11 +26,12 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_alix.fast_path import autocast, check_fast_path, memory_format
+from sb3_alix.common.arguments import AT_LEAST_0, AT_LEAST_1, CheckedArguments, annotations_of
+from sb3_alix.common.recipes import PRESETS, recipe
+from sb3_alix.fast_path import PRECISIONS, autocast, memory_format
 from sb3_alix.layers import (
     ALIX,
     LIX,
-    PRESETS,
     AdaptiveRandomShift,
     AdaptiveShift,
     NDProbe,
@@ -39,7 +45,6 @@ ARCHITECTURES = {
     "drqv2": (2, 1, 1, 1),
     "atari": (2, 1, 1),
 }
-DEFAULT_PRESET = {"drqv2": "released", "atari": "atari"}
 
 
 def conv_output_hw(size: int, strides: tuple[int, ...]) -> int:
@@ -49,7 +54,7 @@ def conv_output_hw(size: int, strides: tuple[int, ...]) -> int:
     return size
 
 
-class ALIXCnn(BaseFeaturesExtractor):
+class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
     """Convolutional encoder with a pixel-RL regulariser, then ``Linear -> LayerNorm -> Tanh``.
 
     :param observation_space: channel-first image ``Box`` ``(C, H, W)``, e.g. ``(9, 84, 84)``.
@@ -60,8 +65,9 @@ class ALIXCnn(BaseFeaturesExtractor):
         is tuned by the A-LIX dual objective) or ``"none"``.
     :param alix_layers: ``"all"`` (after every ReLU, one shared S; paper DMC) or ``"last"`` (after
         the final ReLU; paper Atari). Default: the preset's.
-    :param preset: A-LIX numbers: ``"released"`` (the authors' code; DMC default), ``"paper"``
-        (table 6) or ``"atari"`` (table 7; default for ``arch="atari"``).
+    :param preset: the A-LIX numbers and layers of a recipe (:mod:`sb3_alix.common.recipes`):
+        ``"released"`` (the authors' code; DMC default), ``"paper"`` (table 6) or ``"atari"`` (table 7;
+        default for ``arch="atari"``).
     :param per_sample: one mixing shift per batch element instead of one per batch (released).
     :param lix_shift: the fixed radius in pixels for ``regularizer="lix"``.
     :param shift_pad: the pad (maximum integer shift) of ``"shift"``; the upper bound of S for
@@ -76,7 +82,19 @@ class ALIXCnn(BaseFeaturesExtractor):
     :param precision: ``"float32"`` (default) or ``"bf16"``: the conv stack under a bfloat16 autocast,
         float32 weights and features (see :mod:`sb3_alix.fast_path`).
     :param channels_last: convolve in channels-last memory format (see :mod:`sb3_alix.fast_path`).
+    :param dual_step_in_backward: the probe steps ``S`` inside the backward pass that reaches it (the
+        drop-in use in a stock SB3 algorithm, default); ``False``: only :meth:`dual_step` steps it (our
+        agents call it in ``train()``, after the critic's backward).
     """
+
+    argument_ranges = {"features_dim": AT_LEAST_1, "lix_shift": AT_LEAST_0, "shift_pad": AT_LEAST_0}
+    argument_choices = {
+        "arch": tuple(ARCHITECTURES),
+        "regularizer": REGULARIZERS,
+        "alix_layers": ("all", "last"),
+        "preset": tuple(PRESETS),
+        "precision": PRECISIONS,
+    }
 
     def __init__(
         self,
@@ -95,25 +113,12 @@ class ALIXCnn(BaseFeaturesExtractor):
         adaptive_shift: AdaptiveShift | None = None,
         precision: str = "float32",
         channels_last: bool = False,
+        dual_step_in_backward: bool = True,
     ) -> None:
+        self.check_arguments(self.given(locals()))
         _check_image_space(observation_space, normalized_image)
-        check_fast_path(precision, channels_last)
-        if arch not in ARCHITECTURES:
-            raise ValueError(f"unknown arch {arch!r}; valid: {sorted(ARCHITECTURES)}")
-        if regularizer not in REGULARIZERS:
-            raise ValueError(f"unknown regularizer {regularizer!r}; valid: {list(REGULARIZERS)}")
-        preset = preset or DEFAULT_PRESET[arch]
-        if preset not in PRESETS:
-            raise ValueError(f"unknown A-LIX preset {preset!r}; valid: {sorted(PRESETS)}")
-        alix_layers = alix_layers or PRESETS[preset].layers
-        if alix_layers not in ("all", "last"):
-            raise ValueError(f"alix_layers must be 'all' or 'last', got {alix_layers!r}")
-        if adaptive_shift is not None and not isinstance(adaptive_shift, AdaptiveShift):
-            raise ValueError(f"adaptive_shift must be an AdaptiveShift (a shared S), got {adaptive_shift!r}")
-        if adaptive_shift is not None and regularizer not in ("alix", "adaptive_shift"):
-            raise ValueError(
-                f"adaptive_shift (a shared S) needs regularizer 'alix' or 'adaptive_shift', got {regularizer!r}"
-            )
+        numbers = recipe(preset, arch)
+        alix_layers = alix_layers or numbers.alix_layers
 
         n_channels, height, width = observation_space.shape
         strides = ARCHITECTURES[arch]
@@ -122,16 +127,18 @@ class ALIXCnn(BaseFeaturesExtractor):
             raise ValueError(f"image {height}x{width} is too small for the {arch} encoder (needs >= 15x15)")
         conv_dim = 32 * out_h * out_w
         super().__init__(observation_space, features_dim if projection else conv_dim)
-        self.arch, self.regularizer, self.preset = arch, regularizer, preset
+        self.arch, self.regularizer = arch, regularizer
         # uint8 pixels can't be NaN/Inf; float images are checked where they enter the network
         self.check_finite = observation_space.dtype != np.uint8
 
         self.adaptive_shift: AdaptiveShift | None = adaptive_shift
         if adaptive_shift is None and regularizer == "alix":
-            self.adaptive_shift = AdaptiveShift.from_preset(preset, **(alix_kwargs or {}))
+            self.adaptive_shift = AdaptiveShift(**{**numbers.shift.as_kwargs(), **(alix_kwargs or {})})
         elif adaptive_shift is None and regularizer == "adaptive_shift":
-            overrides = {"max_shift": float(shift_pad), **(alix_kwargs or {})}
-            self.adaptive_shift = AdaptiveShift.from_preset(preset, **overrides)
+            bound = {"max_shift": float(shift_pad)}
+            self.adaptive_shift = AdaptiveShift(
+                **{**numbers.shift.as_kwargs(), **bound, **(alix_kwargs or {})}
+            )
 
         layers: list[nn.Module] = []
         if regularizer == "shift":
@@ -148,7 +155,7 @@ class ALIXCnn(BaseFeaturesExtractor):
             elif regularizer == "lix" and (alix_layers == "all" or is_last):
                 layers.append(LIX(lix_shift, per_sample=per_sample))
         # ND of the final map's gradient: drives S for the adaptive regularisers, logged for all
-        layers.append(NDProbe(self.adaptive_shift))
+        layers.append(NDProbe(self.adaptive_shift if dual_step_in_backward else None))
         self.convs = nn.Sequential(*layers)
         self.conv_output_shape = (32, out_h, out_w)
 
@@ -165,6 +172,39 @@ class ALIXCnn(BaseFeaturesExtractor):
     def nd_probe(self) -> NDProbe:
         """The probe after the final layer (its ND is logged as ``alix/nd``)."""
         return self.convs[-1]
+
+    def dual_step(self) -> None:
+        """One Adam step of ``S`` on the ND the last backward pass measured (eq. 3); nothing without an
+        adaptive ``S``, without a measured pass since the last step, or inside :meth:`dual_steps_paused`."""
+        nd = self.nd_probe.take_last_nd()
+        if self.adaptive_shift is not None and nd is not None and not self.nd_probe.steps_paused:
+            self.adaptive_shift.dual_step(nd)
+
+    @contextlib.contextmanager
+    def dual_steps_paused(self) -> Iterator[None]:
+        """Backward passes and :meth:`dual_step` inside this block leave ``S`` as it is (ND is still
+        measured): for measurements that back-propagate through a training encoder."""
+        previous, self.nd_probe.steps_paused = self.nd_probe.steps_paused, True
+        try:
+            yield
+        finally:
+            self.nd_probe.steps_paused = previous
+
+    @classmethod
+    def check_combination(cls, arguments: dict, where: str = "", prefix: str = "") -> None:
+        shared = arguments.get("adaptive_shift")
+        if shared is not None and arguments["regularizer"] not in ("alix", "adaptive_shift"):
+            raise ValueError(
+                f"{prefix}adaptive_shift (a shared S){where}: needs regularizer 'alix' or 'adaptive_shift', "
+                f"not {arguments['regularizer']!r}"
+            )
+        if arguments.get("alix_kwargs"):
+            allowed = annotations_of(AdaptiveShift)
+            unknown = sorted(set(arguments["alix_kwargs"]) - set(allowed))
+            if unknown:
+                raise ValueError(
+                    f"{prefix}alix_kwargs.{unknown[0]}{where}: unknown; valid: {', '.join(sorted(allowed))}"
+                )
 
     def preprocess(self, observations: th.Tensor) -> th.Tensor:
         """Observations -> the input of :attr:`convs`: ``uint8`` pixels (as replay buffers store them

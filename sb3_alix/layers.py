@@ -3,27 +3,26 @@
 Paper: Cetin et al., "Stabilizing Off-Policy Deep Reinforcement Learning from Pixels", ICML 2022.
 
 * :func:`lix_shift` -- local signal mixing with an explicit shift (section 4.2 formula).
-* :class:`LIX` -- the layer with a fixed maximum shift ``S`` (pixels).
+* :class:`LIX` -- the layer with a fixed shift radius (pixels).
 * :func:`nd_score` -- the normalised discontinuity score (section 3.3 eq. ND; eq. 2 for the log form).
 * :class:`AdaptiveShift` -- the dual variable ``S`` and its own Adam state (eq. 3).
 * :class:`ALIX` -- LIX whose radius is an :class:`AdaptiveShift`.
-* :class:`NDProbe` -- identity forward; its backward measures ND of the incoming gradient and,
-  when it owns an :class:`AdaptiveShift`, performs the dual update of ``S``.
+* :class:`NDProbe` -- identity forward; its backward measures ND of the incoming gradient (and, in
+  the drop-in use of an encoder in a stock SB3 algorithm, steps ``S`` on it).
 * :class:`RandomShift` / :class:`AdaptiveRandomShift` -- DrQ-v2 image augmentation (baselines).
 
 Conventions. ``S`` is always the maximum shift radius in *pixels*: shifts are drawn uniformly in
-``[-S, S]``. The released code keeps a normalised ``S_n`` in ``[0, 1]`` with radius ``2.5 * S_n``;
-:data:`PRESETS` converts its numbers exactly (Adam is invariant to the gradient's scale, so a
-learning rate ``lr_n`` on ``S_n`` is ``2.5 * lr_n`` on ``S``).
+``[-S, S]``; the numbers of each preset are in :mod:`sb3_alix.common.recipes`.
 
-How the dual update works with any SB3 algorithm. The gradient of eq. 3 w.r.t. ``S`` is
-``target - ND``; it needs only the gradient map that backprop delivers to the last mixing layer.
-:class:`NDProbe` sits there, computes ND inside its backward and immediately takes one Adam step on
-``S``. ``S`` and the Adam moments are *buffers*, so no network optimizer ever sees them, SB3's
-``_update_learning_rate`` cannot overwrite their learning rate, ``polyak_update`` leaves them alone,
-and they are saved and loaded with the policy's ``state_dict`` by every SB3 algorithm unchanged.
-Whatever loss is back-propagated through the encoder drives ``S``: in our agents only the critic's.
-Use :func:`dual_updates_paused` for backward passes that must not move ``S`` (diagnostics).
+How the dual update works. The gradient of eq. 3 w.r.t. ``S`` is ``target - ND``; it needs only the
+gradient map that backprop delivers to the last mixing layer. :class:`NDProbe` sits there and measures
+ND inside its backward. Our agents then call the encoder's ``dual_step()`` right after the critic's
+backward, in their ``train()`` (as sb3-contrib's TQC steps its entropy coefficient). In a stock SB3
+algorithm, whose ``train()`` we do not own, the probe takes the step itself inside the backward (the
+encoder's ``dual_step_in_backward``). ``S`` and the Adam moments are *buffers*, so no network optimizer
+ever sees them, SB3's ``_update_learning_rate`` cannot overwrite their learning rate, ``polyak_update``
+leaves them alone, and they are saved and loaded with the policy's ``state_dict`` by every SB3 algorithm
+unchanged.
 """
 
 from __future__ import annotations
@@ -31,22 +30,18 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import torch as th
 import torch.nn.functional as F
 from torch import nn
 
 __all__ = [
-    "PRESETS",
     "ALIX",
     "LIX",
     "AdaptiveRandomShift",
     "AdaptiveShift",
-    "ALIXPreset",
     "NDProbe",
     "RandomShift",
-    "dual_updates_paused",
     "interpolation_matrices",
     "lix_shift",
     "nd_score",
@@ -326,21 +321,21 @@ def regularization(module: nn.Module, enabled: bool | None) -> Iterator[None]:
 
 
 class LIX(_TrainOnlyRegularizer):
-    """Local signal mixing with a fixed maximum shift ``max_shift`` in pixels (section 4.2).
+    """Local signal mixing with a fixed shift radius in pixels (section 4.2).
 
-    :param max_shift: radius ``S`` of the uniform shift distribution, in pixels.
+    :param radius: shifts are uniform in ``[-radius, radius]`` pixels.
     :param per_sample: one shift per batch element instead of one per call (released code).
     """
 
-    def __init__(self, max_shift: float = 1.25, per_sample: bool = False) -> None:
+    def __init__(self, radius: float = 1.25, per_sample: bool = False) -> None:
         super().__init__()
-        if max_shift < 0:
-            raise ValueError(f"max_shift must be >= 0 pixels, got {max_shift}")
-        self.max_shift = float(max_shift)
+        if radius < 0:
+            raise ValueError(f"radius = {radius!r}: must be >= 0 (pixels)")
+        self.fixed_radius = float(radius)
         self.per_sample = per_sample
 
     def radius(self) -> th.Tensor | float:
-        return self.max_shift
+        return self.fixed_radius
 
     def forward(self, z: th.Tensor) -> th.Tensor:
         if not self.active:
@@ -445,42 +440,6 @@ def nd_score(
 # --------------------------------------------------------------------------------------------
 # A-LIX: the adaptive radius and its dual update (section 4.3, eq. 3)
 # --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ALIXPreset:
-    """A-LIX hyperparameters with ``S`` in pixels (see the module docstring)."""
-
-    initial_shift: float
-    nd_target: float
-    lr: float
-    betas: tuple[float, float]
-    max_shift: float = 2.5
-    layers: str = "all"
-
-
-PRESETS: dict[str, ALIXPreset] = {
-    # Released DMC code: S_n = 0.5 in [0, 1], radius 2.5 * S_n, Adam lr 2e-3 betas (0.5, 0.999).
-    "released": ALIXPreset(initial_shift=1.25, nd_target=0.535, lr=2.5 * 2e-3, betas=(0.5, 0.999)),
-    # Paper table 6 (DMC): S = 1.0 (read as pixels), target 0.635, lr 3e-3, beta1 0.5.
-    "paper": ALIXPreset(initial_shift=1.0, nd_target=0.635, lr=3e-3, betas=(0.5, 0.999)),
-    # Paper table 7 (Atari 100k): S = 1.0, target 0.75, lr 1e-4, beta1 0.5, final ReLU only.
-    "atari": ALIXPreset(initial_shift=1.0, nd_target=0.75, lr=1e-4, betas=(0.5, 0.999), layers="last"),
-}
-
-
-_DUAL_UPDATES_PAUSED = False
-
-
-@contextlib.contextmanager
-def dual_updates_paused() -> Iterator[None]:
-    """Backward passes inside this block measure ND but never move ``S`` (for diagnostics)."""
-    global _DUAL_UPDATES_PAUSED
-    previous, _DUAL_UPDATES_PAUSED = _DUAL_UPDATES_PAUSED, True
-    try:
-        yield
-    finally:
-        _DUAL_UPDATES_PAUSED = previous
-
-
 class AdaptiveShift(nn.Module):
     """The dual variable ``S`` (maximum shift, pixels) with its own Adam state, all buffers.
 
@@ -511,16 +470,6 @@ class AdaptiveShift(nn.Module):
         self.register_buffer("adam_m", th.tensor(0.0))
         self.register_buffer("adam_v", th.tensor(0.0))
         self.register_buffer("adam_steps", th.tensor(0, dtype=th.long))
-
-    @classmethod
-    def from_preset(cls, name: str, **overrides: float) -> AdaptiveShift:
-        if name not in PRESETS:
-            raise ValueError(f"unknown A-LIX preset {name!r}; valid: {sorted(PRESETS)}")
-        p = PRESETS[name]
-        kwargs = dict(initial_shift=p.initial_shift, nd_target=p.nd_target, lr=p.lr, betas=p.betas)
-        kwargs["max_shift"] = p.max_shift
-        kwargs.update(overrides)
-        return cls(**kwargs)
 
     @th.no_grad()
     def dual_step(self, nd: th.Tensor) -> None:
@@ -564,26 +513,30 @@ class _MeasureND(th.autograd.Function):
 
 
 class NDProbe(nn.Module):
-    """Measures ND of the gradient flowing back through it; steps ``shift`` if one is given.
+    """Measures ND of the gradient flowing back through it (training mode, gradients flowing).
 
-    Active in training mode only, and only when gradients flow (never on ``no_grad`` paths). The
-    measured values accumulate until :meth:`pop_mean_nd` reads them (for logging).
+    Which backward passes are measured: the one an owner of ``train()`` announces with
+    :meth:`measure_next` (our agents: every update that steps ``S`` or logs ND); otherwise every
+    ``log_every``-th pass (those whose index in :attr:`backward_passes` is a multiple of it), or every
+    pass when the probe steps ``shift`` itself. The measured values accumulate until :meth:`pop_mean_nd`
+    reads them (for logging); :attr:`last_nd` is the latest, until :meth:`take_last_nd` consumes it.
 
-    :param shift: the ``S`` to step after each measurement (``None``: ND is only logged).
-    :param log_every: without a ``shift``, measure ND on every ``log_every``-th backward pass only
-        (those whose index in :attr:`backward_passes` is a multiple of it; 1: all). With a ``shift``
-        every pass is measured, since every pass steps ``S``.
+    :param shift: the ``S`` to step inside the backward after each measurement: only for an encoder
+        dropped into a stock SB3 algorithm, whose ``train()`` cannot call the step (``None``: measure only).
+    :param log_every: without a ``shift`` and an announcement, measure every ``log_every``-th pass (1: all).
     """
 
     def __init__(self, shift: AdaptiveShift | None = None, log_every: int = 1) -> None:
         super().__init__()
         if not (isinstance(log_every, int) and log_every >= 1):
-            raise ValueError(f"log_every must be a positive int, got {log_every!r}")
+            raise ValueError(f"log_every = {log_every!r}: must be an int >= 1")
         # not a submodule: the owner of ``shift`` registers it once (see ALIX)
         object.__setattr__(self, "shift", shift)
         self.log_every = log_every
         self.backward_passes = 0
+        self.steps_paused = False
         self.last_nd: th.Tensor | None = None
+        self._measure_next: bool | None = None
         self._nd_sum: th.Tensor | None = None
         self._nd_count = 0
 
@@ -592,8 +545,14 @@ class NDProbe(nn.Module):
             return _MeasureND.apply(z, self)
         return z
 
+    def measure_next(self, measure: bool) -> None:
+        """Whether the next backward pass is measured (then the pass count rule resumes)."""
+        self._measure_next = bool(measure)
+
     def observe(self, grad: th.Tensor) -> None:
-        measure = self.shift is not None or self.backward_passes % self.log_every == 0
+        measure, self._measure_next = self._measure_next, None
+        if measure is None:
+            measure = self.shift is not None or self.backward_passes % self.log_every == 0
         self.backward_passes += 1
         if not measure:
             return
@@ -601,8 +560,13 @@ class NDProbe(nn.Module):
         self.last_nd = nd
         self._nd_sum = nd if self._nd_sum is None else self._nd_sum + nd
         self._nd_count += 1
-        if self.shift is not None and not _DUAL_UPDATES_PAUSED:
+        if self.shift is not None and not self.steps_paused:
             self.shift.dual_step(nd)
+
+    def take_last_nd(self) -> th.Tensor | None:
+        """The ND of the latest measured pass (``None`` if none since the last call), then forgotten."""
+        nd, self.last_nd = self.last_nd, None
+        return nd
 
     def pop_mean_nd(self) -> th.Tensor | None:
         """Mean ND since the last call, a 0-d float32 tensor on the gradient's device (``None`` if no
@@ -618,7 +582,7 @@ class ALIX(LIX):
     """LIX whose radius is the shared, adaptive :class:`AdaptiveShift` ``S`` (section 4.3)."""
 
     def __init__(self, shift: AdaptiveShift, per_sample: bool = False) -> None:
-        super().__init__(max_shift=0.0, per_sample=per_sample)
+        super().__init__(radius=0.0, per_sample=per_sample)
         # a plain attribute, not a submodule: several layers share one S, registered once
         # by the owner (the encoder) so that it appears exactly once in the state_dict
         object.__setattr__(self, "shift", shift)

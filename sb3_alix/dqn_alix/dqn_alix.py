@@ -15,32 +15,23 @@ import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import LinearSchedule
 
-from sb3_alix.agent_setup import (
-    announce_replay_refill,
-    bootstrapped_target,
-    frame_replay_warning_silenced,
-    record_updates,
-    use_frame_replay,
-    with_encoder_options,
+from sb3_alix.buffers import (
+    FrameStackNStepReplayBuffer,
+    PrioritizedFrameStackNStepReplayBuffer,
+    ready_to_sample,
 )
-from sb3_alix.buffers import PrioritizedFrameStackNStepReplayBuffer, ready_to_sample
+from sb3_alix.common.arguments import AT_LEAST_1, POSITIVE, UNIT
+from sb3_alix.common.log_keys import record_updates
+from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target, merge_options
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
 from sb3_alix.layers import regularization
-from sb3_alix.saving import AtomicSave
 
 
-def _merge_policy_kwarg(policy_kwargs: dict[str, Any], key: str, value: Any) -> None:
-    if key in policy_kwargs and policy_kwargs[key] != value:
-        raise ValueError(f"{key}={value!r} conflicts with policy_kwargs[{key!r}]={policy_kwargs[key]!r}")
-    policy_kwargs[key] = value
-
-
-class DQNALIX(AtomicSave, OffPolicyAlgorithm):
+class DQNALIX(ALIXOffPolicyAlgorithm):
     """DER with an A-LIX encoder (Cetin et al. 2022, appendix D table 7), in agent steps (1 = 4 frames).
 
     :param learning_rate: Adam lr (1e-4).
@@ -53,7 +44,8 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
     :param gradient_steps: updates per round (2: table 7's UTD ratio).
     :param target_update_interval: updates between copies of the online net into the target (1).
     :param n_steps: n-step returns (3).
-    :param obs_frame_stack: frames per observation, stored once each by the replay buffer (4).
+    :param obs_frame_stack: frames per observation, stored once each by the replay buffer (default:
+        the env's, 4 for our Atari ids).
     :param max_grad_norm: gradient clipping (10).
     :param double_q: pick the next action with the online net, evaluate it with the target.
     :param dueling: dueling head. :param noisy: noisy head (sigma0 0.1), and no epsilon-greedy.
@@ -74,6 +66,18 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
     policy: DQNALIXPolicy
     default_regularizer: ClassVar[str] = "alix"
     action_space_type: ClassVar[type[spaces.Space]] = spaces.Discrete
+    unsaved_attributes = ("q_net", "q_net_target", "encoder", "exploration_schedule")
+    saved_optimizers = ("policy.optimizer",)
+    argument_ranges = {
+        "adam_eps": POSITIVE,
+        "target_update_interval": AT_LEAST_1,
+        "max_grad_norm": POSITIVE,
+        "per_alpha": UNIT,
+        "per_beta0": UNIT,
+        "exploration_fraction": UNIT,
+        "exploration_initial_eps": UNIT,
+        "exploration_final_eps": UNIT,
+    }
 
     def __init__(
         self,
@@ -89,7 +93,7 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
         gradient_steps: int = 2,
         target_update_interval: int = 1,
         n_steps: int = 3,
-        obs_frame_stack: int = 4,
+        obs_frame_stack: int | None = None,
         max_grad_norm: float = 10.0,
         double_q: bool = True,
         dueling: bool = True,
@@ -115,15 +119,9 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if not (isinstance(target_update_interval, int) and target_update_interval >= 1):
-            raise ValueError(f"target_update_interval must be a positive int, got {target_update_interval!r}")
-        if not 0.0 <= per_beta0 <= 1.0:
-            raise ValueError(f"per_beta0 must be in [0, 1], got {per_beta0}")
-        policy_kwargs = with_encoder_options(
-            policy_kwargs, self.default_regularizer, regularizer, precision, channels_last
-        )
-        for key, value in (("dueling", dueling), ("noisy", noisy), ("distributional", distributional)):
-            _merge_policy_kwarg(policy_kwargs, key, value)
+        self.check_arguments(self.given(locals()))
+        heads = {"dueling": dueling, "noisy": noisy, "distributional": distributional}
+        policy_kwargs = merge_options(policy_kwargs, heads, "policy_kwargs")
         policy_kwargs["optimizer_kwargs"] = {"eps": adam_eps, **policy_kwargs.get("optimizer_kwargs", {})}
         super().__init__(
             policy,
@@ -136,23 +134,23 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
             gamma,
             train_freq,
             gradient_steps,
-            action_noise=None,
+            n_steps=n_steps,
+            obs_frame_stack=obs_frame_stack,
+            regularizer=regularizer,
+            lix_in_target=lix_in_target,
+            precision=precision,
+            channels_last=channels_last,
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
-            n_steps=n_steps,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             verbose=verbose,
-            device=device,
             seed=seed,
-            sde_support=False,
-            support_multi_env=True,
-            supported_action_spaces=(self.action_space_type,),
+            device=device,
         )
         self.adam_eps = adam_eps
         self.target_update_interval = target_update_interval
-        self.obs_frame_stack = obs_frame_stack
         self.max_grad_norm = max_grad_norm
         self.double_q, self.dueling, self.noisy, self.distributional = (
             double_q,
@@ -165,30 +163,26 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_rate = 0.0
-        self.lix_in_target = lix_in_target
         if _init_setup_model:
             self._setup_model()
 
-    def _setup_model(self) -> None:
+    @classmethod
+    def default_buffer_class(cls, arguments: dict[str, Any]) -> type[FrameStackNStepReplayBuffer]:
+        if arguments.get("prioritized_replay", True):
+            return PrioritizedFrameStackNStepReplayBuffer
+        return FrameStackNStepReplayBuffer
+
+    def _replay_options(self) -> dict[str, Any]:
         # Atari episodes last hundreds of agent steps: a start-frame ring for >= 100-step episodes
         # keeps replay at ~1.015 frames per transition (the default 25 gives ~1.045)
-        if self.prioritized_replay:
-            per = {"alpha": self.per_alpha, "beta": self.per_beta0}
-            use_frame_replay(
-                self,
-                self.obs_frame_stack,
-                PrioritizedFrameStackNStepReplayBuffer,
-                min_episode_length=100,
-                **per,
-            )
-        else:
-            use_frame_replay(self, self.obs_frame_stack, min_episode_length=100)
-        with frame_replay_warning_silenced(self):
-            super()._setup_model()
+        per = {"alpha": self.per_alpha, "beta": self.per_beta0} if self.prioritized_replay else {}
+        return {"min_episode_length": 100, **per}
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
         self.exploration_schedule = LinearSchedule(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
-        self._create_aliases()
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
@@ -205,20 +199,21 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
             self.logger.record("rollout/exploration_rate", self.exploration_rate)
 
     # ------------------------------------------------------------------------------------------
-    # The critic maths, used by train() and by the diagnostics (sb3_alix.callbacks)
+    # The critic maths (the diagnostics' critic protocol), used by train() and by the diagnostics
     # ------------------------------------------------------------------------------------------
-    def q_outputs(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """The online head's output at the stored ``actions`` ``(B, 1)``, from encoder ``features``:
-        C51 atom logits ``(B, N)``, else Q ``(B, 1)``."""
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The online head's output at the stored ``actions``, from encoder ``features``: C51 atom
+        logits ``(B, N)``, else Q ``(B, 1)``."""
         outputs = self.q_net.head(features)
         rows = th.arange(outputs.shape[0], device=outputs.device)
         current = outputs[rows, actions.long().view(-1)]
         return current if self.distributional else current.unsqueeze(1)
 
-    def expected_q(self, outputs: th.Tensor) -> th.Tensor:
-        """Q ``(B, 1)`` of :meth:`q_outputs`' outputs (C51: the mean of the atom distribution)."""
-        q = self.policy.q_values(outputs)
-        return q.unsqueeze(1) if self.distributional else q
+    def q_values(self, outputs: th.Tensor) -> list[th.Tensor]:
+        """Q of the stored actions from :meth:`outputs` (C51: the atom distribution's mean), as one
+        ``(B, 1)`` tensor (one head)."""
+        q = self.policy.expected_q(outputs)
+        return [q.unsqueeze(1) if self.distributional else q]
 
     @th.no_grad()
     def td_target(self, data: Any) -> th.Tensor:
@@ -230,7 +225,7 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
         discounts = data.discounts if data.discounts is not None else self.gamma
         next_target = self.q_net_target(data.next_observations)
         selector = self.q_net(data.next_observations) if self.double_q else next_target
-        next_actions = policy.q_values(selector).argmax(dim=1)
+        next_actions = policy.expected_q(selector).argmax(dim=1)
         next_outputs = next_target[th.arange(next_actions.shape[0], device=next_actions.device), next_actions]
         if self.distributional:
             return categorical_projection(
@@ -238,17 +233,21 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
             )
         return bootstrapped_target(data.rewards, data.dones, discounts, next_outputs.unsqueeze(1))
 
-    def target_value(self, target: th.Tensor) -> th.Tensor:
+    def target_values(self, target: th.Tensor) -> th.Tensor:
         """The scalar target ``(B, 1)`` of :meth:`td_target` (C51: the projected distribution's mean)."""
         if not self.distributional:
             return target
         return (target * self.policy.support).sum(-1, keepdim=True)
 
-    def critic_loss(self, outputs: th.Tensor, target: th.Tensor) -> th.Tensor:
+    def td_losses(self, outputs: th.Tensor, target: th.Tensor) -> th.Tensor:
         """Per-sample TD losses ``(B,)``: C51's cross-entropy to the projected target, else Huber on Q."""
         if self.distributional:
             return -(target * outputs.log_softmax(-1)).sum(-1)
         return F.smooth_l1_loss(outputs, target, reduction="none").view(-1)
+
+    def td_loss(self, outputs: th.Tensor, target: th.Tensor) -> th.Tensor:
+        """The unweighted mean of :meth:`td_losses` (training weights them by the priorities)."""
+        return self.td_losses(outputs, target).mean()
 
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
         if not ready_to_sample(self.replay_buffer):
@@ -261,13 +260,13 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
             self.policy.reset_noise()
             with regularization(self.policy, None if self.lix_in_target else False):
                 target = self.td_target(data)
-            per_sample = self.critic_loss(
-                self.q_outputs(self.encoder(data.observations), data.actions), target
-            )
+            per_sample = self.td_losses(self.outputs(self.encoder(data.observations), data.actions), target)
             weights = getattr(data, "weights", None)
             loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
             self.policy.optimizer.zero_grad()
-            loss.backward()  # the encoder's NDProbe measures ND and steps S here
+            self.encoder.nd_probe.measure_next(self._measures_nd())
+            loss.backward()
+            self.encoder.dual_step()  # eq. 3: one Adam step of S on the ND this backward measured
             th.nn.utils.clip_grad_norm_(self.q_net.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
             if weights is not None:
@@ -298,27 +297,6 @@ class DQNALIX(AtomicSave, OffPolicyAlgorithm):
                 action = np.array(self.action_space.sample())
             return action, state
         return self.policy.predict(observation, state, episode_start, deterministic)
-
-    def learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ):
-        tb_log_name = tb_log_name or type(self).__name__
-        announce_replay_refill(self, reset_num_timesteps)
-        return super().learn(
-            total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
-        )
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "q_net", "q_net_target", "encoder", "exploration_schedule"]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "policy.optimizer"], []
 
 
 class DER(DQNALIX):

@@ -16,11 +16,12 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_alix.agent_setup import bootstrapped_target
+from sb3_alix.common.arguments import AT_LEAST_0, Bounds
+from sb3_alix.common.off_policy import bootstrapped_target
+from sb3_alix.common.policies import ALIXPolicy
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.layers import AdaptiveShift
 
@@ -146,7 +147,7 @@ def categorical_projection(
     return (weights * next_probs.unsqueeze(1)).sum(-1)
 
 
-class DQNALIXPolicy(BasePolicy):
+class DQNALIXPolicy(ALIXPolicy):
     """Online ``q_net`` and target ``q_net_target``: ``ALIXCnn(arch="atari")`` then a Q head.
 
     The target network's encoder holds the online encoder's :class:`~sb3_alix.layers.AdaptiveShift`
@@ -162,6 +163,29 @@ class DQNALIXPolicy(BasePolicy):
     :param distributional: C51 head with ``n_atoms`` atoms on ``[v_min, v_max]``.
     :param encoder_kwargs: passed to :class:`~sb3_alix.extractors.ALIXCnn` (``regularizer``, ``preset``, ...).
     """
+
+    default_arch = "atari"
+    trained_networks = ("q_net", "q_net_target")
+    constructor_attributes = (
+        *ALIXPolicy.constructor_attributes,
+        "dueling",
+        "noisy",
+        "sigma0",
+        "distributional",
+        "n_atoms",
+        "v_min",
+        "v_max",
+    )
+    argument_ranges = {"sigma0": AT_LEAST_0, "n_atoms": Bounds(2)}
+
+    @classmethod
+    def check_combination(cls, arguments: dict[str, Any], where: str = "", prefix: str = "") -> None:
+        super().check_combination(arguments, where, prefix)
+        if arguments["distributional"] and not arguments["v_min"] < arguments["v_max"]:
+            raise ValueError(
+                f"{prefix}v_min = {arguments['v_min']} and {prefix}v_max = {arguments['v_max']}{where}: "
+                "need v_min < v_max"
+            )
 
     def __init__(
         self,
@@ -182,16 +206,13 @@ class DQNALIXPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
+        self.check_arguments(self.given(locals()))
         encoder_kwargs = dict(encoder_kwargs or {})
-        if "features_dim" in encoder_kwargs or "projection" in encoder_kwargs:
-            raise ValueError("encoder_kwargs may not set features_dim/projection (use features_dim)")
-        if distributional and (n_atoms < 2 or not v_min < v_max):
-            raise ValueError(f"need n_atoms >= 2 and v_min < v_max, got {n_atoms}, {v_min}, {v_max}")
         super().__init__(
             observation_space,
             action_space,
             features_extractor_class=ALIXCnn,
-            features_extractor_kwargs={"arch": "atari", **encoder_kwargs, "features_dim": features_dim},
+            features_extractor_kwargs=self.encoder_options(encoder_kwargs, features_dim=features_dim),
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
@@ -224,7 +245,7 @@ class DQNALIXPolicy(BasePolicy):
         )
         return QNetwork(encoder, head).to(self.device)
 
-    def q_values(self, output: th.Tensor) -> th.Tensor:
+    def expected_q(self, output: th.Tensor) -> th.Tensor:
         """Expected Q from a network output: ``(B, A)`` from ``(B, A[, N])``, or ``(B,)`` from the
         outputs at one action each ``(B[, N])``; C51's atom logits are averaged over the support."""
         if not self.distributional:
@@ -261,31 +282,7 @@ class DQNALIXPolicy(BasePolicy):
                 self.q_net.head.train(head_mode)
         else:
             output = self.q_net(observation)
-        return self.q_values(output).argmax(dim=1)
-
-    def set_training_mode(self, mode: bool) -> None:
-        self.q_net.train(mode)
-        self.q_net_target.train(mode)
-        self.training = mode
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
-            features_dim=self.features_dim,
-            hidden_dim=self.hidden_dim,
-            dueling=self.dueling,
-            noisy=self.noisy,
-            sigma0=self.sigma0,
-            distributional=self.distributional,
-            n_atoms=self.n_atoms,
-            v_min=self.v_min,
-            v_max=self.v_max,
-            encoder_kwargs=self.encoder_kwargs,
-            normalize_images=self.normalize_images,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
-        )
-        return data
+        return self.expected_q(output).argmax(dim=1)
 
 
 CnnPolicy = DQNALIXPolicy

@@ -19,30 +19,14 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_alix.extractors import DEFAULT_PRESET, ALIXCnn, orthogonal_init
+from sb3_alix.common.policies import ALIXPolicy
+from sb3_alix.extractors import ALIXCnn, orthogonal_init
 
 Q_HEAD_GAINS = {"relu": nn.init.calculate_gain("relu"), "linear": 1.0}
 Q_HEAD_LAYOUTS = ("ensemble", "separate")
-
-#: The agent choices each A-LIX preset implies unless given: ``released`` is the authors' code (its
-#: critic and its replay, which starts an n-step window only where ``n`` steps of the episode
-#: follow); the other presets keep this package's earlier choices, so their seeded runs are unchanged.
-PRESET_CHOICES: dict[str, dict[str, Any]] = {
-    "released": dict(q_heads="ensemble", q_head_init="relu", tail_windows=False),
-}
-EARLIER_CHOICES: dict[str, Any] = dict(q_heads="separate", q_head_init="linear", tail_windows=True)
-
-
-def preset_choices(encoder_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """``q_heads``, ``q_head_init`` and ``tail_windows`` implied by the A-LIX preset that an
-    ``ALIXCnn`` built from ``encoder_kwargs`` uses (its ``preset``, else the default of its ``arch``).
-    """
-    preset = encoder_kwargs.get("preset") or DEFAULT_PRESET[encoder_kwargs.get("arch", "drqv2")]
-    return dict(PRESET_CHOICES.get(preset, EARLIER_CHOICES))
 
 
 def trunk(in_dim: int, features_dim: int) -> nn.Sequential:
@@ -157,8 +141,8 @@ def build_actor_critic(
 ) -> tuple[DrQActor, DrQCritic, DrQCritic]:
     """DrQ-v2's actor, critic and critic target (a frozen copy of the critic), initialised: actor
     and trunks orthogonal with gain 1, the Q heads with the gain of ``q_head_init`` (see the module
-    docstring), zero biases. Take ``q_heads`` / ``q_head_init`` from :func:`preset_choices` to
-    follow an A-LIX preset.
+    docstring), zero biases. An agent takes ``q_heads`` / ``q_head_init`` from its preset's recipe
+    (:mod:`sb3_alix.common.recipes`).
     """
     if q_head_init not in Q_HEAD_GAINS:
         raise ValueError(f"q_head_init must be one of {sorted(Q_HEAD_GAINS)}, got {q_head_init!r}")
@@ -185,7 +169,7 @@ def clipped_noisy_action(mean: th.Tensor, std: float, clip: float | None) -> th.
     return action - action.detach() + action.clamp(-bound, bound).detach()
 
 
-class TD3ALIXPolicy(BasePolicy):
+class TD3ALIXPolicy(ALIXPolicy):
     """Encoder + DrQ-v2 actor and critic; ``exploration_std`` is set by the algorithm.
 
     :param features_dim: trunk output size (DrQ-v2: 50; 100 for humanoid).
@@ -193,15 +177,18 @@ class TD3ALIXPolicy(BasePolicy):
     :param encoder_kwargs: passed to :class:`~sb3_alix.extractors.ALIXCnn` (``regularizer``,
         ``preset``, ``per_sample``, ``alix_layers``, ``alix_kwargs``, ...).
     :param q_heads: ``"ensemble"`` (both Q heads as one batched layer per depth, the released code's)
-        or ``"separate"`` (two ``nn.Linear`` stacks); default: the preset's (:data:`PRESET_CHOICES`:
-        ``"ensemble"`` for ``released``, ``"separate"`` otherwise).
+        or ``"separate"`` (two ``nn.Linear`` stacks, DrQ-v2's). TD3ALIX passes its preset's.
     :param q_head_init: gain of the Q heads' orthogonal init, ``"relu"`` (sqrt 2, the released code)
-        or ``"linear"`` (1, DrQ-v2's original); default: the preset's (``"relu"`` for ``released``).
+        or ``"linear"`` (1, DrQ-v2's original). TD3ALIX passes its preset's.
     """
 
     actor: DrQActor
     critic: DrQCritic
     critic_target: DrQCritic
+    default_arch = "drqv2"
+    trained_networks = ("encoder", "actor", "critic")
+    constructor_attributes = (*ALIXPolicy.constructor_attributes, "q_heads", "q_head_init")
+    argument_choices = {"q_heads": Q_HEAD_LAYOUTS, "q_head_init": tuple(Q_HEAD_GAINS)}
 
     def __init__(
         self,
@@ -214,41 +201,28 @@ class TD3ALIXPolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        q_heads: str | None = None,
-        q_head_init: str | None = None,
+        q_heads: str = "separate",
+        q_head_init: str = "linear",
     ) -> None:
-        if q_heads is not None and q_heads not in Q_HEAD_LAYOUTS:
-            raise ValueError(
-                f"q_heads must be one of {Q_HEAD_LAYOUTS} (or None: the preset's), got {q_heads!r}"
-            )
-        if q_head_init is not None and q_head_init not in Q_HEAD_GAINS:
-            raise ValueError(
-                f"q_head_init must be one of {sorted(Q_HEAD_GAINS)} (or None: the preset's), got {q_head_init!r}"
-            )
+        self.check_arguments(self.given(locals()))
         if not normalize_images:
             raise ValueError(
                 "normalize_images=False is not supported: the encoder scales uint8 pixels itself "
                 "(ALIXCnn.preprocess); pass float observations in [0, 1] to skip the scaling"
             )
         encoder_kwargs = dict(encoder_kwargs or {})
-        if "projection" in encoder_kwargs or "features_dim" in encoder_kwargs:
-            raise ValueError(
-                "encoder_kwargs may not set projection/features_dim: the trunks do (use features_dim)"
-            )
         super().__init__(
             observation_space,
             action_space,
             features_extractor_class=ALIXCnn,
-            features_extractor_kwargs={**encoder_kwargs, "projection": False},
+            features_extractor_kwargs=self.encoder_options(encoder_kwargs, projection=False),
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
             squash_output=True,
         )
         self.features_dim, self.hidden_dim, self.encoder_kwargs = features_dim, hidden_dim, encoder_kwargs
-        choices = preset_choices(encoder_kwargs)
-        self.q_heads: str = q_heads or choices["q_heads"]
-        self.q_head_init: str = q_head_init or choices["q_head_init"]
+        self.q_heads, self.q_head_init = q_heads, q_head_init
         self.exploration_std = 1.0
         self._build(lr_schedule)
 
@@ -277,26 +251,6 @@ class TD3ALIXPolicy(BasePolicy):
         if deterministic:
             return mean
         return clipped_noisy_action(mean, self.exploration_std, clip=None)
-
-    def set_training_mode(self, mode: bool) -> None:
-        self.encoder.train(mode)
-        self.actor.train(mode)
-        self.critic.train(mode)
-        self.training = mode
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
-            features_dim=self.features_dim,
-            hidden_dim=self.hidden_dim,
-            encoder_kwargs=self.encoder_kwargs,
-            normalize_images=self.normalize_images,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
-            q_heads=self.q_heads,
-            q_head_init=self.q_head_init,
-        )
-        return data
 
 
 CnnPolicy = TD3ALIXPolicy

@@ -14,27 +14,21 @@ import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_alix.agent_setup import (
-    announce_replay_refill,
-    bootstrapped_target,
-    frame_replay_warning_silenced,
-    record_updates,
-    use_frame_replay,
-    with_encoder_options,
-)
 from sb3_alix.buffers import ready_to_sample
+from sb3_alix.common.arguments import AT_LEAST_1, POSITIVE
+from sb3_alix.common.log_keys import record_updates
+from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target
+from sb3_alix.common.recipes import Recipe
 from sb3_alix.layers import regularization
-from sb3_alix.saving import AtomicSave
 from sb3_alix.schedules import parse_schedule
-from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action, preset_choices
+from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action
 
 
-class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
+class TD3ALIX(ALIXOffPolicyAlgorithm):
     """DrQ-v2's DDPG with n-step returns and an A-LIX encoder (Cetin et al. 2022, appendix D table 6).
 
     Defaults are the paper's DMC medium settings in SB3 units (agent steps; 1 step = 2 frames).
@@ -50,8 +44,9 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
     :param train_freq: agent steps between updates (2: DrQ-v2's ``update_every_steps``).
     :param gradient_steps: updates per ``train_freq`` (1).
     :param n_steps: n-step returns (3; 1 for walker_run).
-    :param obs_frame_stack: frames stacked in each observation by the env (3), so that the replay
-        buffer stores each frame once. (Not rl-zoo3's ``frame_stack``, which adds a VecFrameStack.)
+    :param obs_frame_stack: frames stacked in each observation by the env (default: the env's, 3 for
+        our DMC ids), so that the replay buffer stores each frame once. (Not rl-zoo3's ``frame_stack``,
+        which adds a VecFrameStack.)
     :param std_schedule: exploration std, e.g. ``"linear(1.0,0.1,500000)"`` (agent steps).
     :param std_clip: noise clip inside updates (0.3).
     :param regularizer: the encoder's regulariser (class default; see :mod:`sb3_alix.extractors`).
@@ -64,16 +59,21 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
         autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
     :param channels_last: the encoder convolves in channels-last memory format.
 
-    The replay buffer (default :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer`) gets
-    ``tail_windows`` from the A-LIX preset unless ``replay_buffer_kwargs`` sets it: ``False`` for
-    ``released`` (the released code starts no n-step window in an episode's last ``n - 1``
-    transitions), ``True`` otherwise (SB3's n-step sampling).
+    The preset's recipe (:mod:`sb3_alix.common.recipes`, ``policy_kwargs.encoder_kwargs.preset``) sets
+    the critic's ``q_heads`` / ``q_head_init`` unless ``policy_kwargs`` does, and the replay buffer's
+    ``tail_windows`` unless ``replay_buffer_kwargs`` does: ``released`` is the authors' code (its
+    critic; no n-step window starts in an episode's last ``n - 1`` transitions), the other presets
+    DrQ-v2's critic and SB3's n-step sampling.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
     policy: TD3ALIXPolicy
     default_regularizer: ClassVar[str] = "alix"
     action_space_type: ClassVar[type[spaces.Space]] = spaces.Box
+    unsaved_attributes = ("encoder", "actor", "critic", "critic_target", "_std_at")
+    saved_optimizers = ("actor.optimizer", "critic.optimizer")
+    argument_ranges = {"std_clip": POSITIVE, "nd_log_every": AT_LEAST_1}
+    argument_parsers = {"std_schedule": parse_schedule}
 
     def __init__(
         self,
@@ -88,7 +88,7 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 2,
         gradient_steps: int = 1,
         n_steps: int = 3,
-        obs_frame_stack: int = 3,
+        obs_frame_stack: int | None = None,
         std_schedule: str | float = "linear(1.0,0.1,500000)",
         std_clip: float = 0.3,
         regularizer: str | None = None,
@@ -106,11 +106,7 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if not (isinstance(nd_log_every, int) and nd_log_every >= 1):
-            raise ValueError(f"nd_log_every must be a positive int, got {nd_log_every!r}")
-        policy_kwargs = with_encoder_options(
-            policy_kwargs, self.default_regularizer, regularizer, precision, channels_last
-        )
+        self.check_arguments(self.given(locals()))
         super().__init__(
             policy,
             env,
@@ -122,40 +118,34 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
             gamma,
             train_freq,
             gradient_steps,
-            action_noise=None,
+            n_steps=n_steps,
+            obs_frame_stack=obs_frame_stack,
+            regularizer=regularizer,
+            lix_in_target=lix_in_target,
+            precision=precision,
+            channels_last=channels_last,
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
-            n_steps=n_steps,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             verbose=verbose,
-            device=device,
             seed=seed,
-            sde_support=False,
-            support_multi_env=True,
-            supported_action_spaces=(self.action_space_type,),
+            device=device,
         )
-        self.obs_frame_stack = obs_frame_stack
         self.std_schedule = std_schedule
         self.std_clip = std_clip
-        self.lix_in_target = lix_in_target
         self.nd_log_every = nd_log_every
-        parse_schedule(std_schedule)  # fail now on a bad spec, not at the first update
         if _init_setup_model:
             self._setup_model()
 
+    def _policy_options(self, recipe: Recipe) -> dict[str, Any]:
+        return {"q_heads": recipe.q_heads, "q_head_init": recipe.q_head_init}
+
     def _setup_model(self) -> None:
-        tail_windows = preset_choices(self.policy_kwargs["encoder_kwargs"])["tail_windows"]
-        use_frame_replay(self, self.obs_frame_stack, tail_windows=tail_windows)
-        with frame_replay_warning_silenced(self):
-            super()._setup_model()
         self._std_at = parse_schedule(self.std_schedule)
-        self.policy.exploration_std = self._std_at(self.num_timesteps)
-        self._create_aliases()
-        # one critic backward through the probe per update: the probe's count is the update count
-        self.encoder.nd_probe.log_every = self.nd_log_every
-        self.encoder.nd_probe.backward_passes = self._n_updates
+        super()._setup_model()
+        self._update_exploration_std()
 
     def _create_aliases(self) -> None:
         self.encoder = self.policy.encoder
@@ -163,21 +153,33 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
 
-    def _sample_action(self, learning_starts: int, action_noise=None, n_envs: int = 1):
-        # from the step counter: a resumed run (its policy just built) draws the same first action
+    def _update_exploration_std(self) -> float:
+        """The exploration std at the step counter now, set on the policy (acting) and returned (the
+        updates' target noise): one schedule, read from the counter, so a resumed run draws the same."""
         self.policy.exploration_std = self._std_at(self.num_timesteps)
+        return self.policy.exploration_std
+
+    def _sample_action(self, learning_starts: int, action_noise=None, n_envs: int = 1):
+        self._update_exploration_std()
         return super()._sample_action(learning_starts, action_noise, n_envs)
 
     def _on_step(self) -> None:
-        self.policy.exploration_std = self._std_at(self.num_timesteps)
-        self.logger.record("rollout/exploration_std", self.policy.exploration_std)
+        self.logger.record("rollout/exploration_std", self._update_exploration_std())
+
+    def _measures_nd(self) -> bool:
+        # with S every update measures (each steps S); without, every nd_log_every-th one (for the log)
+        return self.encoder.adaptive_shift is not None or (self._n_updates - 1) % self.nd_log_every == 0
 
     # ------------------------------------------------------------------------------------------
-    # The critic maths, used by train() and by the diagnostics (sb3_alix.callbacks)
+    # The critic maths (the diagnostics' critic protocol), used by train() and by the diagnostics
     # ------------------------------------------------------------------------------------------
-    def q_values(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """Each Q head's ``(B, 1)`` values of ``actions`` from encoder ``features``."""
         return tuple(self.critic(features, actions))
+
+    def q_values(self, outputs: tuple[th.Tensor, ...]) -> list[th.Tensor]:
+        """Q of the stored actions, one ``(B, 1)`` tensor per head (the outputs are that)."""
+        return list(outputs)
 
     @th.no_grad()
     def td_target(self, data: ReplayBufferSamples, std: float | None = None) -> th.Tensor:
@@ -193,9 +195,9 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
         return bootstrapped_target(data.rewards, data.dones, discounts, next_q)
 
     @staticmethod
-    def critic_loss(q_values: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
+    def td_loss(outputs: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
         """DrQ-v2's critic loss: the sum over the heads of the mean squared TD errors."""
-        q1, *others = q_values
+        q1, *others = outputs
         loss = F.mse_loss(q1, target)
         for q in others:
             loss = loss + F.mse_loss(q, target)
@@ -217,10 +219,12 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
             features = self.policy.encode(data.observations)
             with regularization(self.encoder, target_regularization):
                 target_q = self.td_target(data, std)
-            q_heads = self.q_values(features, data.actions)
-            critic_loss = self.critic_loss(q_heads, target_q)
+            q_heads = self.outputs(features, data.actions)
+            critic_loss = self.td_loss(q_heads, target_q)
             self.critic.optimizer.zero_grad()
-            critic_loss.backward()  # the encoder's NDProbe measures ND and steps S here
+            self.encoder.nd_probe.measure_next(self._measures_nd())
+            critic_loss.backward()
+            self.encoder.dual_step()  # eq. 3: one Adam step of S on the ND this backward measured
             self.critic.optimizer.step()
 
             # actor on detached features: its loss never reaches the encoder or S
@@ -240,27 +244,6 @@ class TD3ALIX(AtomicSave, OffPolicyAlgorithm):
         record_updates(
             self.logger, self.encoder, critic_loss=critic_losses, actor_loss=actor_losses, q_mean=q_means
         )
-
-    def learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ):
-        tb_log_name = tb_log_name or type(self).__name__
-        announce_replay_refill(self, reset_num_timesteps)
-        return super().learn(
-            total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
-        )
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "encoder", "actor", "critic", "critic_target", "_std_at"]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "actor.optimizer", "critic.optimizer"], []
 
 
 class TD3LIX(TD3ALIX):

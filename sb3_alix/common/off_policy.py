@@ -1,0 +1,318 @@
+"""``ALIXOffPolicyAlgorithm``: the base of our pixel agents (TD3ALIX, DQNALIX and their variants).
+
+It owns what the agents share, so that each keeps only its maths and its ``train()``: the encoder
+options merged into ``policy_kwargs``, the checks of every argument (SB3's own included), the recipe
+of the preset read once (:mod:`sb3_alix.common.recipes`), the frame-deduplicating n-step replay with
+the env's frame stack, ``learn``, the explicit dual step of ``S``, the A-LIX logging and the save lists.
+Our agents implement the diagnostics' critic protocol (:class:`sb3_alix.diagnostics.Critic`) under its
+names, so the callbacks measure them directly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from collections.abc import Iterator
+from typing import Any, ClassVar
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.type_aliases import MaybeCallback
+
+from sb3_alix.buffers import FrameStackNStepReplayBuffer, ready_to_sample
+from sb3_alix.common.arguments import (
+    AT_LEAST_0,
+    AT_LEAST_1,
+    OPEN_UNIT,
+    POSITIVE,
+    UNIT,
+    Bounds,
+    CheckedArguments,
+)
+from sb3_alix.common.recipes import Recipe, recipe
+from sb3_alix.extractors import REGULARIZERS, ALIXCnn
+from sb3_alix.fast_path import PRECISIONS
+from sb3_alix.saving import AtomicSave
+
+__all__ = ["ALIXOffPolicyAlgorithm", "bootstrapped_target", "merge_options"]
+
+
+def bootstrapped_target(
+    rewards: th.Tensor, dones: th.Tensor, discounts: th.Tensor | float, next_value: th.Tensor
+) -> th.Tensor:
+    """The n-step TD target ``R + (1 - d) * gamma^m * V(s')`` (paper section 2, eq. 1 with n-step returns).
+
+    :param rewards: ``(B, 1)`` n-step discounted reward sums; :param dones: ``(B, 1)`` 1 where the window
+        ends in a termination; :param discounts: ``(B, 1)`` ``gamma^m`` of each window (or one float);
+    :param next_value: ``(B, 1)`` values of the next state, or ``(B, N)`` / ``(1, N)`` atoms (C51).
+    """
+    return rewards + (1 - dones) * discounts * next_value
+
+
+def merge_options(options: dict[str, Any] | None, given: dict[str, Any], path: str) -> dict[str, Any]:
+    """A copy of ``options`` (e.g. ``policy_kwargs``) with ``given`` set; a different value already in
+    ``options`` is an error naming both (``path``: the options' name), not silently overridden."""
+    merged = dict(options or {})
+    for key, value in given.items():
+        if key in merged and merged[key] != value:
+            raise ValueError(f"{key} = {value!r} conflicts with {path}.{key} = {merged[key]!r}")
+        merged[key] = value
+    return merged
+
+
+class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
+    """Base of our agents. A subclass calls ``self.check_arguments(self.given(locals()))`` first in its
+    constructor, sets its own attributes after ``super().__init__`` and then calls ``_setup_model``.
+
+    :param obs_frame_stack: frames per observation, each stored once by the replay buffer; default
+        (``None``): the env's (its ``frame_stack`` attribute, or gymnasium's ``FrameStackObservation``
+        ``stack_size``). Given, it must match what the env states.
+    :param regularizer: the encoder's regulariser (class default; :mod:`sb3_alix.extractors`).
+    :param lix_in_target: encode the TD target's next observations with the regulariser active, as the
+        released code does (``True``), or without it.
+    :param precision, channels_last: the encoder's fast path (:mod:`sb3_alix.fast_path`).
+    """
+
+    default_regularizer: ClassVar[str]
+    action_space_type: ClassVar[type[spaces.Space]]
+    # attributes that alias parts of the policy, and other attributes rebuilt by _setup_model
+    unsaved_attributes: ClassVar[tuple[str, ...]] = ("encoder",)
+    # the optimizers saved beside the policy
+    saved_optimizers: ClassVar[tuple[str, ...]]
+    encoder: ALIXCnn
+
+    argument_ranges = {
+        "learning_rate": POSITIVE,
+        "buffer_size": AT_LEAST_1,
+        "learning_starts": AT_LEAST_0,
+        "batch_size": AT_LEAST_1,
+        "tau": OPEN_UNIT,
+        "gamma": UNIT,
+        "train_freq": AT_LEAST_1,
+        "gradient_steps": Bounds(1, also=(-1,), note="as many as the env steps collected"),
+        "n_steps": AT_LEAST_1,
+        "obs_frame_stack": AT_LEAST_1,
+        "stats_window_size": AT_LEAST_1,
+    }
+    argument_choices = {"regularizer": REGULARIZERS, "precision": PRECISIONS}
+
+    def __init__(
+        self,
+        policy: Any,
+        env: Any,
+        learning_rate: Any,
+        buffer_size: int,
+        learning_starts: int,
+        batch_size: int,
+        tau: float,
+        gamma: float,
+        train_freq: int | tuple[int, str],
+        gradient_steps: int,
+        n_steps: int,
+        obs_frame_stack: int | None,
+        regularizer: str | None,
+        lix_in_target: bool,
+        precision: str,
+        channels_last: bool,
+        replay_buffer_class: Any,
+        replay_buffer_kwargs: dict[str, Any] | None,
+        policy_kwargs: dict[str, Any] | None,
+        stats_window_size: int,
+        tensorboard_log: str | None,
+        verbose: int,
+        seed: int | None,
+        device: th.device | str,
+    ) -> None:
+        policy_kwargs = dict(policy_kwargs or {})
+        # the fast path only when asked, so a float32 run's kwargs are what they always were
+        fast_path = {"precision": precision, "channels_last": channels_last}
+        given = {
+            "regularizer": regularizer,
+            **{k: v for k, v in fast_path.items() if v not in ("float32", False)},
+        }
+        encoder_kwargs = merge_options(
+            policy_kwargs.get("encoder_kwargs"),
+            {k: v for k, v in given.items() if v is not None},
+            "policy_kwargs.encoder_kwargs",
+        )
+        encoder_kwargs.setdefault("regularizer", self.default_regularizer)
+        policy_kwargs["encoder_kwargs"] = encoder_kwargs
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            support_multi_env=True,
+            supported_action_spaces=(self.action_space_type,),
+        )
+        self.obs_frame_stack = obs_frame_stack
+        self.lix_in_target = lix_in_target
+
+    @classmethod
+    def check_combination(cls, arguments: dict[str, Any], where: str = "", prefix: str = "") -> None:
+        """``batch_size <= buffer_size``; ``policy_kwargs`` against the policy, ``replay_buffer_kwargs``
+        against the buffer the agent builds."""
+        batch, buffer = arguments["batch_size"], arguments["buffer_size"]
+        if batch > buffer:
+            raise ValueError(
+                f"{prefix}batch_size = {batch}{where} is larger than buffer_size = {buffer}: "
+                "batch_size must be <= buffer_size"
+            )
+        policy = arguments["policy"]
+        policy_cls = cls.policy_aliases.get(policy, policy) if isinstance(policy, str) else policy
+        if isinstance(policy_cls, type) and issubclass(policy_cls, CheckedArguments):
+            policy_cls.check_arguments(arguments.get("policy_kwargs") or {}, where, f"{prefix}policy_kwargs.")
+        buffer_cls = arguments.get("replay_buffer_class") or cls.default_buffer_class(arguments)
+        if issubclass(buffer_cls, CheckedArguments) and arguments.get("replay_buffer_kwargs"):
+            buffer_cls.check_arguments(
+                arguments["replay_buffer_kwargs"], where, f"{prefix}replay_buffer_kwargs."
+            )
+
+    @classmethod
+    def default_buffer_class(cls, arguments: dict[str, Any]) -> type[FrameStackNStepReplayBuffer]:
+        """The replay buffer the agent builds unless ``replay_buffer_class`` names one."""
+        return FrameStackNStepReplayBuffer
+
+    # ------------------------------------------------------------------------------------------
+    # Setup
+    # ------------------------------------------------------------------------------------------
+    @property
+    def recipe(self) -> Recipe:
+        """The recipe of the encoder's preset (its ``preset``, else its architecture's default)."""
+        encoder_kwargs = self.policy_kwargs["encoder_kwargs"]
+        return recipe(
+            encoder_kwargs.get("preset"), encoder_kwargs.get("arch", self.policy_class.default_arch)
+        )
+
+    def _setup_model(self) -> None:
+        self.obs_frame_stack = self._frame_stack()
+        self.policy_kwargs = {**self._policy_options(self.recipe), **self.policy_kwargs}
+        if (
+            self.replay_buffer_class is None
+        ):  # ours, with the agent's n-step returns (SB3 sets them up for its own only)
+            self.replay_buffer_class = self.default_buffer_class(vars(self))
+            self.replay_buffer_kwargs = {
+                "n_steps": self.n_steps,
+                "gamma": self.gamma,
+                "frame_stack": self.obs_frame_stack,
+                "tail_windows": self.recipe.tail_windows,
+                **self._replay_options(),
+                **self.replay_buffer_kwargs,
+            }
+        with self._frame_replay_warning_silenced():
+            super()._setup_model()
+        self._create_aliases()
+
+    def _policy_options(self, recipe: Recipe) -> dict[str, Any]:
+        """``policy_kwargs`` the recipe implies unless given."""
+        return {}
+
+    def _replay_options(self) -> dict[str, Any]:
+        """The agent's own defaults of its replay buffer's kwargs."""
+        return {}
+
+    def _create_aliases(self) -> None:
+        raise NotImplementedError
+
+    def _frame_stack(self) -> int:
+        """The frames per observation: what the env states (``obs_frame_stack``, if given, must agree)."""
+        stated = None
+        for name in ("frame_stack", "stack_size"):
+            if self.env is not None and self.env.has_attr(name):
+                stated = int(self.env.get_attr(name, indices=[0])[0])
+                break
+        if self.obs_frame_stack is None and stated is None:
+            raise ValueError(
+                "obs_frame_stack = None: the env states no frame stack (no frame_stack or stack_size "
+                "attribute); pass obs_frame_stack, the frames stacked in each observation"
+            )
+        if self.obs_frame_stack is not None and stated is not None and self.obs_frame_stack != stated:
+            raise ValueError(
+                f"obs_frame_stack = {self.obs_frame_stack}: the env stacks {stated} frames per observation; "
+                "leave obs_frame_stack out (the env's is used) or make them agree"
+            )
+        return self.obs_frame_stack if stated is None else stated
+
+    @contextlib.contextmanager
+    def _frame_replay_warning_silenced(self) -> Iterator[None]:
+        """SB3's ``_setup_model`` warns that it sets up no n-step returns for a custom buffer; ours
+        computes them itself, so that warning is dropped for our buffers only."""
+        with warnings.catch_warnings():
+            if issubclass(self.replay_buffer_class, FrameStackNStepReplayBuffer):
+                warnings.filterwarnings("ignore", message=".*n_steps.*is ignored")
+            yield
+
+    # ------------------------------------------------------------------------------------------
+    # Updates
+    # ------------------------------------------------------------------------------------------
+    def _measures_nd(self) -> bool:
+        """Whether the next critic backward measures ND (every one by default: each steps ``S``)."""
+        return True
+
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ):
+        self._announce_replay_refill(reset_num_timesteps)
+        return super().learn(
+            total_timesteps,
+            callback,
+            log_interval,
+            tb_log_name or type(self).__name__,
+            reset_num_timesteps,
+            progress_bar,
+        )
+
+    def _announce_replay_refill(self, reset_num_timesteps: bool) -> None:
+        """Say once that updates wait for the replay to refill: a loaded model continued (past
+        ``learning_starts``) without its buffer trains only once the buffer can serve a batch."""
+        continuing = not reset_num_timesteps and self.num_timesteps > self.learning_starts
+        if self.verbose >= 1 and continuing and not ready_to_sample(self.replay_buffer):
+            print(
+                f"{type(self).__name__}: the replay buffer holds no sampleable transition (a loaded "
+                "model continuing without its buffer?): updates wait until it can serve a batch"
+            )
+
+    # ------------------------------------------------------------------------------------------
+    # The critic protocol of the diagnostics (sb3_alix.diagnostics.Critic)
+    # ------------------------------------------------------------------------------------------
+    @property
+    def module(self) -> th.nn.Module:
+        """Every network of the agent: its policy."""
+        return self.policy
+
+    def target_values(self, target: th.Tensor) -> th.Tensor:
+        """The scalar target ``(B, 1)`` of :meth:`td_target`'s target (default: the target itself)."""
+        return target
+
+    # ------------------------------------------------------------------------------------------
+    # Saving
+    # ------------------------------------------------------------------------------------------
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), *self.unsaved_attributes]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", *self.saved_optimizers], []

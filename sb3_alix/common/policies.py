@@ -1,0 +1,66 @@
+"""``ALIXPolicy``: the base of our agents' policies (TD3ALIX's actor-critic, DQNALIX's Q-networks).
+
+It owns what both share: the options they give their :class:`~sb3_alix.extractors.ALIXCnn` encoders
+(the architecture, no dual step inside the backward: the agent steps ``S`` in ``train()``), the checks
+of their arguments (``encoder_kwargs`` by the encoder's own), the training modes of their networks and
+the constructor parameters saved with a model.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+from stable_baselines3.common.policies import BasePolicy
+
+from sb3_alix.common.arguments import AT_LEAST_1, CheckedArguments
+from sb3_alix.extractors import ALIXCnn
+
+__all__ = ["ALIXPolicy"]
+
+
+class ALIXPolicy(CheckedArguments, BasePolicy):
+    """Base of our policies; a subclass names its encoder architecture, the networks
+    :meth:`set_training_mode` switches and the attributes saved as constructor parameters."""
+
+    default_arch: ClassVar[str]
+    trained_networks: ClassVar[tuple[str, ...]]
+    constructor_attributes: ClassVar[tuple[str, ...]] = (
+        "features_dim",
+        "hidden_dim",
+        "encoder_kwargs",
+        "normalize_images",
+        "optimizer_class",
+        "optimizer_kwargs",
+    )
+    # encoder arguments the policy sets itself
+    policy_encoder_arguments: ClassVar[tuple[str, ...]] = (
+        "features_dim",
+        "projection",
+        "dual_step_in_backward",
+    )
+    argument_ranges = {"features_dim": AT_LEAST_1, "hidden_dim": AT_LEAST_1}
+
+    @classmethod
+    def check_combination(cls, arguments: dict[str, Any], where: str = "", prefix: str = "") -> None:
+        encoder_kwargs = arguments.get("encoder_kwargs") or {}
+        fixed = [key for key in cls.policy_encoder_arguments if key in encoder_kwargs]
+        if fixed:
+            raise ValueError(
+                f"{prefix}encoder_kwargs.{fixed[0]} = {encoder_kwargs[fixed[0]]!r}{where}: set by the policy "
+                f"(use {prefix}features_dim for the features' size)"
+            )
+        ALIXCnn.check_arguments(encoder_kwargs, where, f"{prefix}encoder_kwargs.")
+
+    def encoder_options(self, encoder_kwargs: dict[str, Any], **fixed: Any) -> dict[str, Any]:
+        """``ALIXCnn`` kwargs: the architecture's default, ``encoder_kwargs``, then what the policy fixes."""
+        return {"arch": self.default_arch, **encoder_kwargs, **fixed, "dual_step_in_backward": False}
+
+    def set_training_mode(self, mode: bool) -> None:
+        for name in self.trained_networks:
+            getattr(self, name).train(mode)
+        self.training = mode
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update({name: getattr(self, name) for name in self.constructor_attributes})
+        return data
