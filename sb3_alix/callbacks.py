@@ -36,8 +36,9 @@ from stable_baselines3.common.logger import Image
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch import nn
 
-from sb3_alix.agent_setup import bootstrapped_target, record_updates
+from sb3_alix.agent_setup import bootstrapped_target
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
+from sb3_alix.common.log_keys import ALIX_PREFIX, record_updates
 from sb3_alix.diagnostics import CriticMeasurement, SelfOverfittingDetector, discounted_returns
 from sb3_alix.dqn_alix import DQNALIX
 from sb3_alix.extractors import ALIXCnn
@@ -424,7 +425,7 @@ class ALIXLoggingCallback(BaseCallback):
         modules = [] if self.adapter.records_alix else self.adapter.module.named_modules()
         found = [(name, module) for name, module in modules if isinstance(module, ALIXCnn)]
         self.encoders = {
-            "alix" if module is self.adapter.encoder else f"alix/{_module_path(name)}": module
+            ALIX_PREFIX if module is self.adapter.encoder else f"{ALIX_PREFIX}/{_module_path(name)}": module
             for name, module in found
         }
         self._backward_passes = {prefix: e.nd_probe.backward_passes for prefix, e in self.encoders.items()}

@@ -17,7 +17,9 @@ from sb3_alix.analysis.dataset import (
     nstep_rewards,
     nstep_windows,
 )
+from sb3_alix.analysis.measurements import CriticProbe
 from sb3_alix.analysis.offline import OfflineConfig, config_from_args, main, parse_args, run_experiment
+from sb3_alix.analysis.report import load_results
 from sb3_alix.analysis.report import main as report_main
 
 # 0.2 s episodes = 10 agent steps: 35 transitions are 3 completed episodes and a cut one
@@ -159,6 +161,44 @@ def test_pixel_agents_start_identical_and_frozen_encoders_stay_fixed(tiny):
     assert all(th.equal(a, b) for a, b in zip(copied, source, strict=True))
 
 
+def test_offline_agent_is_the_critic_that_is_measured(tiny):
+    """The agent implements the diagnostics' Critic itself; S and ND land under training's keys, and
+    measuring leaves S where training put it."""
+    data, _ = tiny
+    agent_data = AgentData(data, AGENTS["alix"], GAMMA, "cpu")
+    th.manual_seed(0)
+    agent = OfflineAgent(AGENTS["alix"], (9, 24, 24), 6, hidden_dim=32)
+    batch = agent_data.batch(np.arange(16))
+    agent.train(True)
+    agent.evaluation_step(batch)
+    nd, shift = agent.encoder.nd_probe.last_nd.item(), agent.encoder.adaptive_shift.S.clone()
+    assert shift.item() != 1.25  # the evaluation step moved S
+
+    target = agent.td_target(batch)
+    outputs = agent.outputs(agent.encode(batch.observations), batch.actions)
+    assert agent.module is agent and agent.target_values(target) is target
+    assert [tuple(q.shape) for q in agent.q_values(outputs)] == [(16, 1), (16, 1)]
+    mse = sum(((q - target) ** 2).mean().item() for q in outputs)
+    assert agent.td_loss(outputs, target).item() == pytest.approx(mse, rel=1e-6)
+
+    row = CriticProbe(agent_data, np.arange(16)).measure(agent)
+    assert row["alix/S"] == shift.item() and row["alix/nd"] == pytest.approx(nd)
+    assert not {"alix_S", "nd_train"} & set(row)
+    assert th.equal(agent.encoder.adaptive_shift.S, shift)
+
+
+def test_results_files_of_before_read_under_trainings_keys(tmp_path):
+    old = {"step": 3, "alix_S": 1.5, "nd_train": None, "td_error_zero_reward": 0.5, "q_mean": 1.0,
+           "heldout_td_error_nonzero_reward": 0.25}  # fmt: skip
+    path = tmp_path / "results.json"
+    path.write_text(
+        json.dumps({"agents": {"alix": {"label": "A-LIX", "seeds": {"0": {"evaluation": [old]}}}}})
+    )
+    (row,) = load_results(path)["agents"]["alix"]["seeds"]["0"]["evaluation"]
+    assert row == {"step": 3, "alix/S": 1.5, "alix/nd": None, "td_loss_zero_reward": 0.5, "q_mean": 1.0,
+                   "heldout_td_loss_nonzero_reward": 0.25}  # fmt: skip
+
+
 def test_scale_flags():
     reduced = config_from_args(parse_args([]))
     assert reduced == OfflineConfig()
@@ -286,6 +326,11 @@ def test_config_accepts_its_limits():
     )
     assert OfflineConfig(data_seed=42947, seeds=(4293967,), image_size=480).data_seed == 42947
     assert OfflineConfig(image_size=8, agents=("proprioceptive",)).image_size == 8  # no encoder
+    numpy = OfflineConfig(
+        seeds=(np.int64(3),), batch_size=np.int64(8), gamma=np.float32(0.5), fast_render=np.True_
+    )
+    assert numpy.seeds == (3,) and numpy.batch_size == 8 and numpy.gamma == 0.5 and numpy.fast_render is True
+    assert (type(numpy.seeds[0]), type(numpy.batch_size), type(numpy.gamma)) == (int, int, float)  # env seeds
     assert (
         OfflineConfig(transitions=35, episode_seconds=0.2, fixed_batch=30, heldout_transitions=30).fixed_batch
         == 30
@@ -331,7 +376,12 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
         "td_loss_nonzero_reward", "q_mean", "q_std", "jacobian_frobenius",
     }  # fmt: skip
     assert callback_keys <= set(last) and "td_error_zero_reward" not in last
+    assert {"alix/S", "alix/nd"} <= set(last) and not {"alix_S", "nd_train"} & set(last)  # training's keys
+    assert run["evaluation"][-1]["alix/S"] is None  # the augmented agent has no S
+    alix = results["agents"]["alix"]["seeds"]["0"]["evaluation"]
+    assert alix[0]["alix/S"] == 1.25 and alix[0]["alix/nd"] is None and alix[-1]["alix/nd"] > 0
     old = (out / "results.json").read_text().replace('"td_loss_zero', '"td_error_zero')
+    old = old.replace('"alix/S"', '"alix_S"').replace('"alix/nd"', '"nd_train"')
     (tmp_path / "old.json").write_text(old.replace('"td_loss_nonzero', '"td_error_nonzero'))
     report_main([str(tmp_path / "old.json"), "--out", str(tmp_path / "from_old")])
     assert (tmp_path / "from_old" / "table.md").read_text() == table

@@ -4,12 +4,14 @@ TensorBoard, the critic's encoder under ``alix/``, other trained encoders under 
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3 import DQN, SAC, TD3
 from stable_baselines3.common.logger import Logger
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import sb3_alix.envs  # noqa: F401  (env ids)
 from sb3_alix import TD3ALIX, ALIXCnn, ALIXLoggingCallback
+from sb3_alix.common.log_keys import record_updates
 from sb3_alix.layers import PRESETS
 
 EPISODE = 25  # steps per fixture episode: the logs are dumped at 25 and 50, training starts at 25
@@ -87,3 +89,21 @@ def test_our_agents_log_s_and_nd_themselves():
     callback = ALIXLoggingCallback()
     callback.init_callback(model)
     assert callback.encoders == {}  # TD3ALIX.train() records alix/S and alix/nd (record_updates)
+
+
+def test_record_updates_logs_the_tables_keys():
+    space = gym.make("pixel-reach").observation_space
+    encoder = ALIXCnn(space, features_dim=8).train()
+    obs = th.randint(0, 256, (4, *space.shape), dtype=th.uint8)
+    nd = []
+    for _ in range(2):
+        encoder(obs).square().sum().backward()
+        nd.append(encoder.nd_probe.last_nd.item())
+    logger = Logger(None, [])
+    record_updates(logger, encoder, "alix/actor", loss=[th.tensor(1.0), th.tensor(3.0)])
+    assert logger.name_to_value == {
+        "train/loss": 2.0,
+        "alix/actor/nd": pytest.approx(np.mean(nd)),  # the mean since the last record
+        "alix/actor/S": encoder.adaptive_shift.S.item(),
+    }
+    assert encoder.nd_probe.pop_mean_nd() is None

@@ -5,8 +5,9 @@ experiments follow DrQ-v2, appendix B.1), built by the same
 :func:`~sb3_alix.td3_alix.policies.build_actor_critic`: an :class:`~sb3_alix.extractors.ALIXCnn`
 encoder trained by the critic loss only, twin Q heads on their own trunk, an EMA critic target
 (tau 0.01, no target encoder) and an actor on detached features. What differs is listed in
-:data:`AGENTS`. Each agent has TD3ALIX's critic interface (``q_values``, ``td_target``,
-``critic_loss``), through which :mod:`sb3_alix.analysis.measurements` measures it.
+:data:`AGENTS`. Each agent is a :class:`~sb3_alix.diagnostics.Critic` (``outputs``, ``q_values``,
+``td_target``, ``target_values``, ``td_loss``), through which :mod:`sb3_alix.analysis.measurements`
+measures it.
 
 Policy evaluation is SARSA (paper section 3.2): the target is
 ``R_n + gamma^m min(Q1', Q2')(s_{t+m}, a_{t+m})`` with the next action *from the data* (the random
@@ -22,6 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.utils import polyak_update
 from torch import nn
@@ -29,7 +31,6 @@ from torch import nn
 from sb3_alix.agent_setup import bootstrapped_target
 from sb3_alix.analysis.dataset import OfflineDataset, nstep_rewards, nstep_windows
 from sb3_alix.extractors import ARCHITECTURES, ALIXCnn, conv_output_hw
-from sb3_alix.td3_alix import TD3ALIX
 from sb3_alix.td3_alix.policies import build_actor_critic, clipped_noisy_action
 
 ENCODER_ARCH = "drqv2"
@@ -213,9 +214,18 @@ class OfflineAgent(nn.Module):
         """Flat conv features of uint8 pixels (regularised in training mode only), or the states."""
         return obs if self.encoder is None else self.encoder(obs)
 
-    def q_values(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+    @property
+    def module(self) -> nn.Module:
+        """Every network of the agent: the agent itself."""
+        return self
+
+    def outputs(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """Each Q head's ``(B, 1)`` values of ``actions`` from :meth:`encode`'s features."""
         return tuple(self.critic(features, actions))
+
+    def q_values(self, outputs: tuple[th.Tensor, ...]) -> list[th.Tensor]:
+        """The heads of :meth:`outputs`: they are Q already."""
+        return list(outputs)
 
     @th.no_grad()
     def td_target(self, batch: Batch) -> th.Tensor:
@@ -225,12 +235,18 @@ class OfflineAgent(nn.Module):
         next_q = th.min(*self.critic_target(self.encode(batch.next_observations), batch.next_actions))
         return bootstrapped_target(batch.rewards, batch.dones, batch.discounts, next_q)
 
-    critic_loss = staticmethod(TD3ALIX.critic_loss)  # DrQ-v2's: the sum of the heads' MSEs
+    def target_values(self, target: th.Tensor) -> th.Tensor:
+        """:meth:`td_target`'s target: a ``(B, 1)`` value already."""
+        return target
+
+    def td_loss(self, outputs: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
+        """DrQ-v2's critic loss: the sum over the heads of the mean squared TD errors."""
+        return sum(F.mse_loss(q, target) for q in outputs)  # type: ignore[return-value]
 
     def evaluation_step(self, batch: Batch) -> th.Tensor:
         """One SGD step of policy evaluation, then the EMA of the target; returns the loss (detached)."""
         target = self.td_target(batch)
-        loss = self.critic_loss(self.q_values(self.encode(batch.observations), batch.actions), target)
+        loss = self.td_loss(self.outputs(self.encode(batch.observations), batch.actions), target)
         self.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()  # an A-LIX encoder's NDProbe measures ND and steps S here
         self.critic_optimizer.step()

@@ -7,8 +7,9 @@ on zero / non-zero reward transitions (Figure 2) of the deterministic critic (ev
 off); ND of the critic loss's gradient w.r.t. the final feature map (Figure 7), instantaneous and
 accumulated, taken with the regularisers *on* (``regularize=True``: the smoothing of random shifts
 and LIX acts on the gradients that training sees); the encoder's input-Jacobian norm on 128
-observations (appendix B.3). On top: Q quantiles, the fixed batch's TD loss (``td_loss_fixed``), the
-mean ND of the training steps since the last measurement (``nd_train``) and ``alix_S``.
+observations (appendix B.3). On top: Q quantiles, the fixed batch's TD loss (``td_loss_fixed``), and
+under training's keys (:mod:`sb3_alix.common.log_keys`) the mean ND of the training steps since the
+last measurement (``alix/nd``) and the radius ``alix/S``.
 
 A second probe with ``encoder_stats=False`` measures the Q statistics on *held-out* episodes of the
 same random policy: SARSA with the data's next action has the transitions' own Monte-Carlo returns as
@@ -21,10 +22,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from torch import nn
 
 from sb3_alix.analysis.agents import AgentData, OfflineAgent
-from sb3_alix.callbacks import TD3ALIXAdapter
+from sb3_alix.common.log_keys import ND, SHIFT, alix_key
 from sb3_alix.diagnostics import CriticMeasurement
 
 
@@ -36,17 +36,6 @@ def fixed_batch_indices(mc_valid: np.ndarray, size: int, seed: int) -> np.ndarra
             f"the fixed batch needs {size} transitions of completed episodes, the data has {candidates.size}"
         )
     return np.sort(np.random.default_rng(seed).choice(candidates, size, replace=False))
-
-
-class OfflineCritic(TD3ALIXAdapter):
-    """An :class:`~sb3_alix.analysis.agents.OfflineAgent` as a :class:`~sb3_alix.diagnostics.Critic`:
-    it has TD3ALIX's critic interface, and is its own module."""
-
-    model: OfflineAgent  # type: ignore[assignment]
-
-    @property
-    def module(self) -> nn.Module:
-        return self.model
 
 
 class CriticProbe:
@@ -77,7 +66,7 @@ class CriticProbe:
         )
 
     def measure(self, agent: OfflineAgent) -> dict[str, float]:
-        result = self.measurement.measure(OfflineCritic(agent))
+        result = self.measurement.measure(agent)
         out = dict(result.scalars)
         out["q_p10"], out["q_median"], out["q_p90"] = (
             float(v) for v in np.quantile(result.q, [0.1, 0.5, 0.9])
@@ -85,8 +74,8 @@ class CriticProbe:
         out["td_loss_fixed"] = result.td_loss
         if self.measurement.encoder_stats:
             encoder = agent.encoder
-            nd_train = None if encoder is None else encoder.nd_probe.pop_mean_nd()  # since the last call
-            out["nd_train"] = math.nan if nd_train is None else nd_train.item()
+            nd = None if encoder is None else encoder.nd_probe.pop_mean_nd()  # since the last call
+            out[alix_key(ND)] = math.nan if nd is None else nd.item()
             shift = None if encoder is None else encoder.adaptive_shift
-            out["alix_S"] = math.nan if shift is None else shift.S.item()
+            out[alix_key(SHIFT)] = math.nan if shift is None else shift.S.item()
         return out

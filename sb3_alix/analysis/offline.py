@@ -47,9 +47,9 @@ from sb3_alix.analysis.dataset import (
 )
 from sb3_alix.analysis.measurements import CriticProbe, fixed_batch_indices
 from sb3_alix.analysis.report import write_outputs
+from sb3_alix.common.arguments import AT_LEAST_0, AT_LEAST_1, OPEN_UNIT, POSITIVE, UNIT, Bounds, matches
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.runs.options import OneLineParser
-from sb3_alix.runs.validation import AT_LEAST_0, AT_LEAST_1, POSITIVE, UNIT, Bounds, matches
 
 PROG = "python -m sb3_alix.analysis.offline"
 # the ranges of the numeric fields; OfflineConfig.__post_init__ adds the env's limits and the cross-checks
@@ -67,7 +67,7 @@ BOUNDS: dict[str, Bounds] = {
     "data_seed": AT_LEAST_0,
     "gamma": UNIT,
     "lr": POSITIVE,
-    "tau": Bounds(0, 1, low_open=True),
+    "tau": OPEN_UNIT,
     "actor_std": AT_LEAST_0,
     "hidden_dim": AT_LEAST_1,
 }
@@ -88,6 +88,13 @@ def _kind(hint: object) -> str:
     if origin in (typing.Union, types.UnionType):
         return " or ".join(_kind(arg) for arg in args)
     return KINDS[hint]
+
+
+def _python(value: object) -> object:
+    """``value`` with numpy numbers (alone or in a tuple) as Python's."""
+    if isinstance(value, tuple):
+        return tuple(_python(v) for v in value)
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def _name(field: str) -> str:
@@ -140,6 +147,7 @@ class OfflineConfig:
                 optional = " or None" if matches(None, hints[f.name]) else ""
                 kind = _kind(hints[f.name]).removesuffix(" or None")
                 raise ValueError(f"{_name(f.name)} = {value!r}: must be {kind} {bounds}{optional}")
+            object.__setattr__(self, f.name, _python(value))  # env seeds and results.json need Python's
         for name in ("seeds", "agents"):
             if not getattr(self, name):
                 raise ValueError(f"{_name(name)} = (): must be {_kind(hints[name])}")

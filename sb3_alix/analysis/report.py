@@ -4,7 +4,8 @@
 and writes into one folder ``table.md``, ``results.json``, ``curves.csv``, ``fig2_td_loss.png``,
 ``fig3_q_pearson.png`` and ``fig7_nd.png``. ``python -m sb3_alix.analysis.report RESULTS.json``
 redraws them from a saved ``results.json`` (:func:`load_results` also reads files written before the
-measurement keys became the diagnostics callback's, docs/diagnostics.md).
+measurement keys became the diagnostics callback's, docs/diagnostics.md, and before S and ND took
+training's keys, :data:`~sb3_alix.common.log_keys.LEGACY_KEYS`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sb3_alix.analysis.agents import AGENTS  # noqa: E402
+from sb3_alix.common.log_keys import LEGACY_KEYS, SHIFT, alix_key  # noqa: E402
 
 # The paper's setting for each entry of the scale table (section 3.2, appendix B.1 and B.3).
 PAPER_SCALE_TEXT = {
@@ -59,9 +61,11 @@ RENAMED_KEYS = {
 
 
 def load_results(path: Path | str) -> dict:
-    """A saved ``results.json``, its older key names (:data:`RENAMED_KEYS`, also ``heldout_``) renamed."""
+    """A saved ``results.json``, its older key names (:data:`RENAMED_KEYS`, :data:`LEGACY_KEYS`, also
+    ``heldout_``) renamed."""
     results = json.loads(Path(path).read_text())
-    renamed = {**RENAMED_KEYS, **{f"heldout_{old}": f"heldout_{new}" for old, new in RENAMED_KEYS.items()}}
+    older = {**RENAMED_KEYS, **LEGACY_KEYS}
+    renamed = {**older, **{f"heldout_{old}": f"heldout_{new}" for old, new in older.items()}}
     for agent in results["agents"].values():
         for run in agent["seeds"].values():
             run["evaluation"] = [{renamed.get(k, k): v for k, v in row.items()} for row in run["evaluation"]]
@@ -279,7 +283,8 @@ def plot_q_pearson(results: dict, path: Path) -> None:
 def plot_nd(results: dict, path: Path) -> None:
     """Figure 7: ND of the feature-map gradient, instantaneous (solid) and accumulated (dashed),
     means over seeds; A-LIX's S where present."""
-    has_s = any(not np.isnan(_curves(results, n, "alix_S")[1]).all() for n in results["agents"])
+    shift = alix_key(SHIFT)
+    has_s = any(not np.isnan(_curves(results, n, shift)[1]).all() for n in results["agents"])
     fig, axes = plt.subplots(1, 3 if has_s else 2, figsize=(16 if has_s else 11, 4.5))
     for ax, form in zip(axes, ("released", "paper"), strict=False):
         _plot_metric(ax, results, f"nd_instant_{form}", seeds=False)
@@ -287,7 +292,7 @@ def plot_nd(results: dict, path: Path) -> None:
         ax.set_title(f"ND of the final feature map's gradient ({form} form)")
     axes[1].set_yscale("log")
     if has_s:
-        _plot_metric(axes[2], results, "alix_S")
+        _plot_metric(axes[2], results, shift)
         axes[2].set_title("A-LIX S (pixels)")
     _finish(fig, axes, results, path)
 
