@@ -11,6 +11,7 @@ names, so the callbacks measure them directly.
 from __future__ import annotations
 
 import contextlib
+import inspect
 import warnings
 from collections.abc import Iterator
 from typing import Any, ClassVar
@@ -62,8 +63,9 @@ def merge_options(options: dict[str, Any] | None, given: dict[str, Any], path: s
 
 
 class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
-    """Base of our agents. A subclass calls ``self.check_arguments(self.given(locals()))`` first in its
-    constructor, sets its own attributes after ``super().__init__`` and then calls ``_setup_model``.
+    """Base of our agents. A subclass takes ``arguments = self.given(locals())`` first in its constructor,
+    checks them (``self.check_arguments(arguments)``), passes ``self.base_arguments(arguments)`` to
+    ``super().__init__``, sets its own attributes and then calls ``_setup_model``.
 
     :param obs_frame_stack: frames per observation, each stored once by the replay buffer; default
         (``None``): the env's (its ``frame_stack`` attribute, or gymnasium's ``FrameStackObservation``
@@ -97,8 +99,15 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
     }
     argument_choices = {"regularizer": REGULARIZERS, "precision": PRECISIONS}
 
+    @staticmethod
+    def base_arguments(arguments: dict[str, Any]) -> dict[str, Any]:
+        """The base constructor's arguments among a subclass constructor's ``arguments``."""
+        names = inspect.signature(ALIXOffPolicyAlgorithm.__init__).parameters
+        return {name: value for name, value in arguments.items() if name in names and name != "self"}
+
     def __init__(
         self,
+        *,
         policy: Any,
         env: Any,
         learning_rate: Any,

@@ -119,36 +119,12 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        self.check_arguments(self.given(locals()))
+        arguments = self.given(locals())
+        self.check_arguments(arguments)
         heads = {"dueling": dueling, "noisy": noisy, "distributional": distributional}
         policy_kwargs = merge_options(policy_kwargs, heads, "policy_kwargs")
         policy_kwargs["optimizer_kwargs"] = {"eps": adam_eps, **policy_kwargs.get("optimizer_kwargs", {})}
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            1.0,
-            gamma,
-            train_freq,
-            gradient_steps,
-            n_steps=n_steps,
-            obs_frame_stack=obs_frame_stack,
-            regularizer=regularizer,
-            lix_in_target=lix_in_target,
-            precision=precision,
-            channels_last=channels_last,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-        )
+        super().__init__(**self.base_arguments({**arguments, "tau": 1.0, "policy_kwargs": policy_kwargs}))
         self.adam_eps = adam_eps
         self.target_update_interval = target_update_interval
         self.max_grad_norm = max_grad_norm

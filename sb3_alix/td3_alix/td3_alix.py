@@ -106,33 +106,9 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        self.check_arguments(self.given(locals()))
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            n_steps=n_steps,
-            obs_frame_stack=obs_frame_stack,
-            regularizer=regularizer,
-            lix_in_target=lix_in_target,
-            precision=precision,
-            channels_last=channels_last,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-        )
+        arguments = self.given(locals())
+        self.check_arguments(arguments)
+        super().__init__(**self.base_arguments(arguments))
         self.std_schedule = std_schedule
         self.std_clip = std_clip
         self.nd_log_every = nd_log_every
@@ -208,7 +184,7 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
             return  # no n-step window stored yet, e.g. a loaded model refilling a fresh buffer
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        std = self._std_at(self.num_timesteps)
+        std = self._update_exploration_std()  # the updates' target noise: the schedule now
         critic_losses, actor_losses, q_means = [], [], []
         target_regularization = None if self.lix_in_target else False
         for _ in range(gradient_steps):
