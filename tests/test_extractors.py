@@ -1,5 +1,7 @@
 """ALIXCnn on its own and dropped into stock SB3 / sb3-contrib algorithms."""
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -109,17 +111,52 @@ def test_a_shared_s_is_the_same_module():
     assert all(m.shift is online.adaptive_shift for m in copy.modules() if isinstance(m, ALIX))
     with pytest.raises(ValueError, match="needs regularizer 'alix' or 'adaptive_shift'"):
         ALIXCnn(IMAGE, regularizer="lix", adaptive_shift=online.adaptive_shift)
-    with pytest.raises(ValueError, match="adaptive_shift must be an AdaptiveShift"):
+    with pytest.raises(ValueError, match=r"^adaptive_shift = 1.0: must be AdaptiveShift or None$"):
         ALIXCnn(IMAGE, adaptive_shift=1.0)
 
 
-def test_bad_options_are_rejected():
-    with pytest.raises(ValueError, match="valid"):
-        ALIXCnn(IMAGE, regularizer="cutout")
-    with pytest.raises(ValueError, match="valid"):
-        ALIXCnn(IMAGE, preset="mine")
-    with pytest.raises(ValueError, match="alix_layers"):
-        ALIXCnn(IMAGE, alix_layers="first")
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        ({"regularizer": "cutout"}, "regularizer = 'cutout': must be one of 'alix', 'lix', 'shift', "),
+        ({"preset": "mine"}, "preset = 'mine': must be one of 'released', 'paper', 'atari' or None"),
+        ({"alix_layers": "first"}, "alix_layers = 'first': must be one of 'all', 'last' or None"),
+        ({"arch": "nature"}, "arch = 'nature': must be one of 'drqv2', 'atari'"),
+        ({"features_dim": 0}, "features_dim = 0: must be >= 1"),
+        ({"lix_shift": -1.0}, "lix_shift = -1.0: must be >= 0"),
+        ({"alix_kwargs": {"target": 0.5}}, "alix_kwargs.target: unknown; valid: betas, eps, initial_shift"),
+    ],
+)
+def test_bad_options_are_rejected(kwargs, message):
+    with pytest.raises(ValueError, match="^" + re.escape(message)):
+        ALIXCnn(IMAGE, **kwargs)
+
+
+def test_dual_step_outside_backward():
+    """With ``dual_step_in_backward=False`` (our agents) a backward only measures ND; ``dual_step``
+    steps S on it once; inside ``dual_steps_paused`` neither moves S."""
+    enc = ALIXCnn(IMAGE, dual_step_in_backward=False)
+    shift = enc.adaptive_shift
+    s0 = shift.S.clone()
+    x = th.rand(4, 9, 84, 84)
+    enc(x).pow(2).sum().backward()
+    assert th.equal(shift.S, s0) and shift.adam_steps.item() == 0
+    nd = enc.nd_probe.last_nd.clone()
+    enc.dual_step()
+    reference = ALIXCnn(IMAGE).adaptive_shift
+    reference.dual_step(nd)
+    assert th.equal(shift.S, reference.S) and shift.adam_steps.item() == 1
+    enc.dual_step()  # nothing measured since the last step
+    assert shift.adam_steps.item() == 1
+    with enc.dual_steps_paused():
+        enc(x).pow(2).sum().backward()
+        enc.dual_step()
+    assert th.equal(shift.S, reference.S) and shift.adam_steps.item() == 1
+    assert not enc.nd_probe.steps_paused
+    dropped_in = ALIXCnn(IMAGE)  # the default: the probe steps S inside the backward, unless paused
+    with dropped_in.dual_steps_paused():
+        dropped_in(x).pow(2).sum().backward()
+    assert dropped_in.adaptive_shift.adam_steps.item() == 0 and dropped_in.nd_probe.last_nd is not None
 
 
 # ---------------------------------------------------------------- drop-in with SB3

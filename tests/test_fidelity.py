@@ -27,7 +27,12 @@ def test_released_preset_initialisation():
     """Q heads (all three layers of both) orthogonal with gain sqrt(2); actor and trunks 1; convs
     sqrt(2); every bias 0 (trunk width 50, hidden 256)."""
     model = TD3ALIX(
-        "CnnPolicy", gym.make("pixel-reach"), buffer_size=100, seed=0, policy_kwargs=dict(hidden_dim=256)
+        "CnnPolicy",
+        gym.make("pixel-reach"),
+        buffer_size=100,
+        batch_size=16,
+        seed=0,
+        policy_kwargs=dict(hidden_dim=256),
     )
     policy = model.policy
     assert policy.q_heads == "ensemble" and policy.q_head_init == "relu"
@@ -69,6 +74,7 @@ def test_critic_switches(policy_kwargs, layout, gain):
         "CnnPolicy",
         gym.make("pixel-reach"),
         buffer_size=100,
+        batch_size=16,
         policy_kwargs=dict(hidden_dim=64, **policy_kwargs),
     )
     critic = model.policy.critic
@@ -81,15 +87,32 @@ def test_critic_switches(policy_kwargs, layout, gain):
 
 
 def test_critic_switches_are_checked():
-    with pytest.raises(ValueError, match="q_heads"):
-        TD3ALIX("CnnPolicy", gym.make("pixel-reach"), buffer_size=100, policy_kwargs=dict(q_heads="twin"))
-    with pytest.raises(ValueError, match="q_head_init"):
-        TD3ALIX("CnnPolicy", gym.make("pixel-reach"), buffer_size=100, policy_kwargs=dict(q_head_init=2.0))
-    with pytest.raises(ValueError, match="tail_windows"):
+    with pytest.raises(
+        ValueError, match=r"^policy_kwargs.q_heads = 'twin': must be one of 'ensemble', 'separate'$"
+    ):
         TD3ALIX(
             "CnnPolicy",
             gym.make("pixel-reach"),
             buffer_size=100,
+            batch_size=16,
+            policy_kwargs=dict(q_heads="twin"),
+        )
+    with pytest.raises(
+        ValueError, match=r"^policy_kwargs.q_head_init = 2.0: must be one of 'relu', 'linear'$"
+    ):
+        TD3ALIX(
+            "CnnPolicy",
+            gym.make("pixel-reach"),
+            buffer_size=100,
+            batch_size=16,
+            policy_kwargs=dict(q_head_init=2.0),
+        )
+    with pytest.raises(ValueError, match=r"^replay_buffer_kwargs.tail_windows = 'no': must be a bool"):
+        TD3ALIX(
+            "CnnPolicy",
+            gym.make("pixel-reach"),
+            buffer_size=100,
+            batch_size=16,
             replay_buffer_kwargs=dict(tail_windows="no"),
         )
 
@@ -213,6 +236,7 @@ def test_td3alix_tail_windows_default(kwargs, tail_windows):
         "CnnPolicy",
         gym.make("pixel-reach"),
         buffer_size=100,
+        batch_size=16,
         **{"policy_kwargs": dict(hidden_dim=32), **kwargs},
     )
     assert model.replay_buffer.tail_windows is tail_windows
@@ -254,9 +278,9 @@ def test_alix_measures_nd_on_every_update(monkeypatch):
 
 
 def test_nd_log_every_is_checked():
-    with pytest.raises(ValueError, match="nd_log_every"):
+    with pytest.raises(ValueError, match=r"^nd_log_every = 0: must be >= 1"):
         TD3NoAug("CnnPolicy", gym.make("pixel-reach"), buffer_size=100, nd_log_every=0)
-    with pytest.raises(ValueError, match="log_every"):
+    with pytest.raises(ValueError, match=r"^log_every = 1.5: must be an int >= 1$"):
         layers.NDProbe(log_every=1.5)
 
 

@@ -8,15 +8,14 @@ import torch as th
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from sb3_alix.common.recipes import PRESETS, recipe
 from sb3_alix.layers import (
     ALIX,
     LIX,
-    PRESETS,
     AdaptiveRandomShift,
     AdaptiveShift,
     NDProbe,
     RandomShift,
-    dual_updates_paused,
     interpolation_matrices,
     lix_shift,
     nd_score,
@@ -127,7 +126,7 @@ def test_lix_rejects_bad_shapes():
 
 
 def test_lix_layer_only_active_in_train_mode():
-    layer = LIX(max_shift=2.0)
+    layer = LIX(radius=2.0)
     z = th.randn(2, 3, 8, 8)
     layer.eval()
     assert th.equal(layer(z), z)
@@ -140,13 +139,16 @@ def test_lix_layer_only_active_in_train_mode():
     with regularization(layer, False):
         assert th.equal(layer(z), z)
     assert layer.override is None
+    assert layer.fixed_radius == layer.radius() == 2.0
+    with pytest.raises(ValueError, match=r"^radius = -0.5: must be >= 0 \(pixels\)$"):
+        LIX(radius=-0.5)
 
 
 def test_lix_mixes_only_within_radius():
     """A single hot pixel spreads at most ceil(S) pixels away."""
     z = th.zeros(1, 1, 11, 11)
     z[0, 0, 5, 5] = 1.0
-    layer = LIX(max_shift=0.8, per_sample=True)
+    layer = LIX(radius=0.8, per_sample=True)
     for _ in range(20):
         out = layer(z)
         nz = out[0, 0].nonzero()
@@ -250,17 +252,26 @@ def test_adaptive_shift_rejects_bad_arguments():
         AdaptiveShift(initial_shift=3.0, max_shift=2.5)
     with pytest.raises(ValueError, match="lr"):
         AdaptiveShift(lr=0.0)
-    with pytest.raises(ValueError, match="valid"):
-        AdaptiveShift.from_preset("mine")
 
 
 def test_presets_convert_released_code_exactly():
-    released = PRESETS["released"]
+    released = PRESETS["released"].shift
     assert released.initial_shift == pytest.approx(0.5 * 2.5)
     assert released.lr == pytest.approx(2e-3 * 2.5)
     assert released.nd_target == 0.535
-    assert (PRESETS["paper"].nd_target, PRESETS["atari"].nd_target) == (0.635, 0.75)
-    assert PRESETS["atari"].layers == "last"
+    assert (PRESETS["paper"].shift.nd_target, PRESETS["atari"].shift.nd_target) == (0.635, 0.75)
+    assert PRESETS["atari"].alix_layers == "last"
+    shift = AdaptiveShift(**PRESETS["released"].shift.as_kwargs())
+    assert (shift.S.item(), shift.nd_target, shift.lr, shift.betas, shift.max_shift) == (
+        1.25,
+        0.535,
+        2.5 * 2e-3,
+        (0.5, 0.999),
+        2.5,
+    )
+    assert recipe(None, "drqv2") is PRESETS["released"] and recipe(None, "atari") is PRESETS["atari"]
+    with pytest.raises(ValueError, match=r"^preset = 'mine': must be one of 'released', 'paper', 'atari'$"):
+        recipe("mine")
 
 
 def test_probe_drives_s_through_backward_and_can_be_paused():
@@ -273,9 +284,9 @@ def test_probe_drives_s_through_backward_and_can_be_paused():
     assert shift.S.item() > 1.0
     assert probe.last_nd.item() > 0.1
     s_before = shift.S.item()
-    with dual_updates_paused():
-        out = probe(layer(z))
-        out.backward(th.randn_like(out))
+    probe.steps_paused = True
+    out = probe(layer(z))
+    out.backward(th.randn_like(out))
     assert shift.S.item() == s_before
     assert probe.pop_mean_nd() > 0.1 and probe.pop_mean_nd() is None
 
@@ -313,6 +324,29 @@ def test_probe_without_shift_measures_every_log_every_th_pass():
     for _ in range(4):
         probe(z).backward(th.randn(2, 2, 6, 6))
     assert probe._nd_count == 4 and shift.adam_steps.item() == 4
+
+
+def test_probe_measures_the_announced_pass_then_resumes_its_count():
+    """measure_next overrides the pass-count rule for one backward pass (both ways); take_last_nd
+    hands out the latest measurement once; a probe without a shift never moves an S."""
+    probe = NDProbe(log_every=3)
+    z = th.randn(2, 2, 6, 6, requires_grad=True)
+    measured = []
+    for announce in (False, True, None, None, True, None):
+        if announce is not None:
+            probe.measure_next(announce)
+        probe(z).backward(th.randn(2, 2, 6, 6))
+        measured.append(probe.take_last_nd() is not None)
+    # pass 0 (rule: yes) told no, pass 1 (rule: no) told yes, passes 2, 3 by the rule, 4 told yes, 5 rule
+    assert measured == [False, True, False, True, True, False]
+    assert probe.take_last_nd() is None and probe.backward_passes == 6
+    shift = AdaptiveShift(initial_shift=1.0)
+    layer = ALIX(shift)
+    probe = NDProbe()
+    probe.measure_next(True)
+    out = probe(layer(z))
+    out.backward(th.randn_like(out))
+    assert probe.last_nd is not None and shift.adam_steps.item() == 0 and shift.S.item() == 1.0
 
 
 def test_batch_mean_by_chunks_equals_one_float64_mean(monkeypatch):
