@@ -63,11 +63,11 @@ stay in host memory on every device.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from contextvars import ContextVar
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import psutil
@@ -76,6 +76,17 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_alix.common.arguments import (
+    AT_LEAST_0,
+    AT_LEAST_1,
+    POSITIVE,
+    UNIT,
+    Bounds,
+    CheckedArguments,
+    Where,
+    source,
+)
 
 _SEGMENTS_FOLDER: ContextVar[Path | None] = ContextVar("segments_folder", default=None)
 REDRAW_ROUNDS = 8  # rejection rounds of sample() before it draws from the exact sampleable set
@@ -197,7 +208,7 @@ def _ring_ranges(first: int, stop: int, size: int) -> list[tuple[int, int]]:
     return [(a, b)] if a < b else [(a, size), (0, b)]
 
 
-class FrameStackNStepReplayBuffer(ReplayBuffer):
+class FrameStackNStepReplayBuffer(CheckedArguments, ReplayBuffer):
     """N-step replay buffer storing about one frame per transition (see the module docstring).
 
     :param buffer_size: max number of transitions (over all envs, split evenly like SB3's)
@@ -218,6 +229,35 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         ``NStepReplayBuffer``), or only where ``n`` transitions of the episode follow (``False``)
     """
 
+    argument_ranges: ClassVar[Mapping[str, Bounds]] = {
+        "buffer_size": AT_LEAST_1,
+        "n_envs": AT_LEAST_1,
+        "n_steps": AT_LEAST_1,
+        "gamma": UNIT,
+        "frame_stack": AT_LEAST_1,
+        "min_episode_length": AT_LEAST_1,
+    }
+
+    @classmethod
+    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
+        """Frames are stored once (no ``optimize_memory_usage``); every env keeps more slots than
+        ``frame_stack`` (``buffer_size``: when given, SB3 passes it beside ``replay_buffer_kwargs``)."""
+        if arguments["optimize_memory_usage"]:
+            raise ValueError(
+                f"{prefix}optimize_memory_usage = {arguments['optimize_memory_usage']!r}"
+                f"{source(where, prefix + 'optimize_memory_usage')}: must be False ({cls.__name__} stores each frame once)"
+            )
+        buffer_size, n_envs, frame_stack = (
+            arguments.get(k) for k in ("buffer_size", "n_envs", "frame_stack")
+        )
+        slots = None if buffer_size is None else max(buffer_size // n_envs, 1)
+        if slots is not None and slots <= frame_stack:
+            raise ValueError(
+                f"{prefix}buffer_size = {buffer_size}{source(where, prefix + 'buffer_size')}: gives {slots} slots per env for "
+                f"n_envs = {n_envs}; must be >= {n_envs * (frame_stack + 1)} (more than frame_stack = "
+                f"{frame_stack} slots per env)"
+            )
+
     def __init__(
         self,
         buffer_size: int,
@@ -233,6 +273,7 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
         min_episode_length: int = 25,
         tail_windows: bool = True,
     ):
+        self.check_arguments(self.given(locals()))
         if not (
             isinstance(observation_space, spaces.Box)
             and len(observation_space.shape) == 3
@@ -241,33 +282,13 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
             raise ValueError(
                 f"{type(self).__name__} needs a 3-D uint8 Box observation space (k*c, H, W), got {observation_space}"
             )
-        if optimize_memory_usage:
-            raise ValueError(
-                f"optimize_memory_usage={optimize_memory_usage!r} is not supported: {type(self).__name__} "
-                "already stores each frame once"
-            )
-        if not (isinstance(frame_stack, int) and frame_stack >= 1):
-            raise ValueError(f"frame_stack must be a positive int, got {frame_stack!r}")
         if observation_space.shape[0] % frame_stack != 0:
             raise ValueError(
                 f"observation channels {observation_space.shape[0]} (shape {observation_space.shape}) "
                 f"are not divisible by frame_stack={frame_stack}"
             )
-        if not (isinstance(n_steps, int) and n_steps >= 1):
-            raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
-        if not (isinstance(min_episode_length, int) and min_episode_length >= 1):
-            raise ValueError(f"min_episode_length must be a positive int, got {min_episode_length!r}")
-        if not isinstance(tail_windows, bool):
-            raise ValueError(f"tail_windows must be True or False, got {tail_windows!r}")
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
         self.buffer_size = max(buffer_size // n_envs, 1)
-        if self.buffer_size <= frame_stack:
-            raise ValueError(
-                f"buffer_size={buffer_size} gives {self.buffer_size} slots per env for n_envs={n_envs}; "
-                f"it needs more than frame_stack={frame_stack}"
-            )
         self.optimize_memory_usage = False
         self.handle_timeout_termination = handle_timeout_termination
         self.n_steps = n_steps
@@ -739,6 +760,11 @@ class PrioritizedFrameStackNStepReplayBuffer(FrameStackNStepReplayBuffer):
     """
 
     SLOT_ARRAYS = (*FrameStackNStepReplayBuffer.SLOT_ARRAYS, "priorities")
+    argument_ranges: ClassVar[Mapping[str, Bounds]] = {
+        "alpha": AT_LEAST_0,
+        "beta": UNIT,
+        "priority_eps": POSITIVE,
+    }
 
     def __init__(
         self,
@@ -748,11 +774,8 @@ class PrioritizedFrameStackNStepReplayBuffer(FrameStackNStepReplayBuffer):
         priority_eps: float = 1e-6,
         **kwargs: Any,
     ) -> None:
+        self.check_arguments({"alpha": alpha, "beta": beta, "priority_eps": priority_eps})
         super().__init__(*args, **kwargs)
-        if alpha < 0 or not 0 <= beta <= 1 or priority_eps <= 0:
-            raise ValueError(
-                f"need alpha >= 0, beta in [0, 1] and priority_eps > 0, got {alpha}, {beta}, {priority_eps}"
-            )
         self.alpha, self.beta, self.priority_eps = alpha, beta, priority_eps
         self.priorities = np.zeros((self.buffer_size, self.n_envs), dtype=np.float64)  # p_i^alpha
         self.max_priority = 1.0

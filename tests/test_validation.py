@@ -13,8 +13,9 @@ import pytest
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_alix.common.arguments import annotations_of, describe, matches
 from sb3_alix.envs.registration import FIXTURE_TASKS, action_space_type
-from sb3_alix.runs import options, validation
+from sb3_alix.runs import options
 from sb3_alix.td3_alix import TD3ALIX
 from sb3_alix.zoo import ALGORITHMS
 
@@ -63,7 +64,7 @@ CASES = [
     (["-params", "regularizer:'alx'"], "regularizer = 'alx' (from -params): must be one of 'alix', 'lix'"),
     (["-params", "precision:'fp16'"], "precision = 'fp16' (from -params): must be one of 'float32', 'bf16'"),
     (["-params", "channels_last:'yes'"], "channels_last = 'yes' (from -params): must be a bool (True/False)"),
-    (["-params", "learning_rate:'fast'"], "learning_rate = 'fast' (from -params): must be a number or a schedule (callable) (numbers > 0), or rl-zoo3's"),
+    (["-params", "learning_rate:'fast'"], "learning_rate = 'fast' (from -params): must be a number > 0 or a schedule (callable), or rl-zoo3's"),
     (["-params", "std_schedule:'linear(1,2)'"], "schedule 'linear(1,2)'"),
     (["-params", "policy_kwargs:dict(hidden_dim=0)"], "policy_kwargs.hidden_dim = 0 (from -params): must be >= 1"),
     (
@@ -81,7 +82,7 @@ CASES = [
     (["-n", "300", "-params", "learning_starts:500"], "learning_starts = 500 (from -params) is not below the run's 300"),
     (["-n", "300", "-params", "batch_size:8"], "learning_starts = 2000 (TD3ALIX's default) is not below the run's 300"),
     (["--algo", "der", "--env", "pixel-reach-discrete", "-params", "policy_kwargs:dict(v_min=5.0, v_max=1.0)"],
-     "policy_kwargs.v_min = 5.0 and v_max = 1.0 (from -params): need v_min < v_max"),
+     "policy_kwargs.v_min = 5.0 and policy_kwargs.v_max = 1.0 (from -params): need v_min < v_max"),
     (["--algo", "der", "--env", "pixel-reach-discrete", "-params", "tau:0.5"], "unknown hyperparameter 'tau' for DER"),
     (["--algo", "der", "--env", "pixel-reach-discrete", "-params", "target_update_interval:0"],
      "target_update_interval = 0 (from -params): must be >= 1 (an int)"),
@@ -166,11 +167,11 @@ def test_good_input_is_accepted_with_real_values(tmp_path):
 
 
 def test_types_come_from_the_constructor_annotations():
-    hints = validation._annotations(TD3ALIX)
+    hints = annotations_of(TD3ALIX)
     assert hints["batch_size"] is int and hints["lix_in_target"] is bool
-    assert validation.describe(hints["train_freq"]) == "an int or a tuple (int, str)"
-    assert "tau" not in validation._annotations(ALGORITHMS["der"])
-    assert validation.matches(True, int) is False and validation.matches(3, float) is True
+    assert describe(hints["train_freq"]) == "an int or a tuple (int, str)"
+    assert "tau" not in annotations_of(ALGORITHMS["der"])
+    assert matches(True, int) is False and matches(3, float) is True
 
 
 @pytest.mark.parametrize("env_id", [*FIXTURE_TASKS, "atari100k-pong"])

@@ -8,12 +8,14 @@ checked against the constructor's annotation (``int``, ``float``, unions, ``tupl
 ``type[...]``, ...; a bool is not an int, a numpy integer is), then against its range, choices or parser.
 Each error is one ``ValueError`` line naming the parameter, the value (and where it was set) and what is
 allowed. Combinations of arguments are checked by overriding :meth:`CheckedArguments.check_combination`.
+A function (an env factory) checks its arguments the same way under :func:`checks_arguments`.
 """
 
 from __future__ import annotations
 
 import collections.abc
 import difflib
+import functools
 import inspect
 import numbers
 import sys
@@ -33,10 +35,15 @@ __all__ = [
     "UNIT",
     "Bounds",
     "CheckedArguments",
+    "Where",
+    "allowed",
     "annotations_of",
     "check_value",
+    "checks_arguments",
+    "defaults_of",
     "describe",
     "matches",
+    "source",
 ]
 
 
@@ -75,6 +82,10 @@ AT_LEAST_1 = Bounds(1)
 POSITIVE = Bounds(0, low_open=True)
 UNIT = Bounds(0, 1)
 OPEN_UNIT = Bounds(0, 1, low_open=True)  # (0, 1]
+
+# where values were set, for the messages: one text for all (" (from -params)"), or one per argument path
+# (``{"batch_size": " (from -params)", "policy_kwargs": " (from the config)"}``; see :func:`source`)
+Where = str | Mapping[str, str]
 
 # constructor arguments that are objects of the caller's, not settings (checked by their own users)
 NOT_CHECKED = frozenset(
@@ -123,6 +134,28 @@ def _signature_hints(function: Callable, skip: frozenset[str]) -> dict[str, Any]
                 annotation = Any
         hints[name] = Any if annotation is inspect.Parameter.empty else annotation
     return hints
+
+
+def defaults_of(target: Callable) -> dict[str, Any]:
+    """The defaults of ``target``'s signature (a class: of its ``__init__`` and of the bases it forwards
+    ``**kwargs`` to)."""
+    defaults: dict[str, Any] = {}
+    for function in reversed(_forwarding_chain(target)):
+        for name, p in inspect.signature(function).parameters.items():
+            if p.default is not inspect.Parameter.empty:
+                defaults[name] = p.default
+    return defaults
+
+
+def source(where: Where, path: str) -> str:
+    """Where the argument at ``path`` (``batch_size``, ``policy_kwargs.encoder_kwargs.arch``) was set, as a
+    message fragment: ``where`` itself if one text, else the entry of the path or of the nearest kwargs
+    holding it (a nested argument is set where its ``policy_kwargs`` were)."""
+    if isinstance(where, str):
+        return where
+    while path not in where and "." in path:
+        path = path.rpartition(".")[0]
+    return where.get(path, "")
 
 
 def _is_int(value: Any) -> bool:
@@ -199,6 +232,21 @@ def describe(annotation: Any) -> str:
     return getattr(annotation, "__name__", str(annotation))
 
 
+def allowed(annotation: Any, bounds: Bounds | None = None, choices: tuple[str, ...] | None = None) -> str:
+    """What :func:`check_value` accepts, in words: the numbers of ``annotation`` in ``bounds``, its strings
+    among ``choices``, e.g. ``an int >= 1 or a tuple (an int >= 1, one of 'step', 'episode')``."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(allowed(arg, bounds, choices) for arg in args)
+    if annotation in (int, float) and bounds is not None:
+        return f"{describe(annotation)} {bounds}"
+    if annotation is str and choices is not None:
+        return f"one of {', '.join(map(repr, choices))}"
+    if origin is tuple and Ellipsis not in args and (bounds is not None or choices is not None):
+        return f"a tuple ({', '.join(allowed(arg, bounds, choices) for arg in args)})"
+    return describe(annotation)
+
+
 def check_value(
     name: str,
     value: Any,
@@ -211,15 +259,8 @@ def check_value(
 ) -> None:
     """Raise one ``ValueError`` line unless ``value`` has the type of ``annotation`` and lies in
     ``bounds`` (numbers; a ``tuple[int, str]`` such as ``train_freq`` by its int), in ``choices``
-    (strings) or parses with ``parser`` (strings, e.g. a schedule)."""
+    (strings, also a tuple's) or parses with ``parser`` (strings, e.g. a schedule)."""
     label = f"{prefix}{name} = {value!r}{where}"
-    allowed = describe(annotation)
-    if bounds is not None:
-        allowed += f" {bounds}" if annotation in (int, float) else f" (numbers {bounds})"
-    if choices is not None:
-        allowed = f"one of {', '.join(map(repr, choices))}" + (
-            " or None" if matches(None, annotation) else ""
-        )
     if parser is not None and isinstance(value, str):
         try:
             parser(value)
@@ -227,13 +268,14 @@ def check_value(
             raise ValueError(f"{label}: {error}") from None
         return
     if not matches(value, annotation):
-        raise ValueError(f"{label}: must be {allowed}")
+        raise ValueError(f"{label}: must be {allowed(annotation, bounds, choices)}")
     number = value[0] if isinstance(value, tuple) and value and _is_int(value[0]) else value
     if bounds is not None and isinstance(number, numbers.Real) and not isinstance(number, bool):
         if not bounds.allows(number):
             raise ValueError(f"{label}: must be {bounds} ({describe(annotation)})")
-    if choices is not None and isinstance(value, str) and value not in choices:
-        raise ValueError(f"{label}: must be {allowed}")
+    strings = [v for v in (value if isinstance(value, tuple) else (value,)) if isinstance(v, str)]
+    if choices is not None and any(v not in choices for v in strings):
+        raise ValueError(f"{label}: must be {allowed(annotation, bounds, choices)}")
 
 
 class CheckedArguments:
@@ -251,46 +293,50 @@ class CheckedArguments:
         return merged
 
     @classmethod
-    def check_arguments(cls, arguments: Mapping[str, Any], where: str = "", prefix: str = "") -> None:
+    def _signature_owner(cls) -> Callable:
+        """What takes the checked arguments: the class itself (a checked function: that function)."""
+        return cls
+
+    @classmethod
+    def check_arguments(cls, arguments: Mapping[str, Any], where: Where = "", prefix: str = "") -> None:
         """Check ``arguments`` of ``cls``'s constructor by name (unknown ones get the closest names),
         type, range, choices and parser, then their combination with the defaults of the rest
         (:meth:`check_combination`); nothing is built. ``where``: where the values were set (for the
-        messages); ``prefix``: the arguments' path, e.g. ``policy_kwargs.``."""
-        hints = annotations_of(cls)
+        messages; one text, or one per name, see :func:`source`); ``prefix``: the arguments' path, e.g.
+        ``policy_kwargs.``."""
+        hints = annotations_of(cls._signature_owner())
         ranges, choices = cls._declared("argument_ranges"), cls._declared("argument_choices")
         parsers = cls._declared("argument_parsers")
         for name, value in arguments.items():
             if name in NOT_CHECKED:
                 continue
+            at = source(where, f"{prefix}{name}")
             if name not in hints:
                 close = difflib.get_close_matches(name, hints, n=3)
                 hint = f"; did you mean {', '.join(close)}?" if close else f"; valid: {', '.join(hints)}"
-                raise ValueError(f"unknown argument {prefix}{name!r} of {cls.__name__}{where}{hint}")
+                raise ValueError(f"unknown {prefix or 'argument '}{name!r} for {cls.__name__}{at}{hint}")
             check_value(
-                name,
-                value,
-                hints[name],
-                ranges.get(name),
-                choices.get(name),
-                parsers.get(name),
-                where,
-                prefix,
+                name, value, hints[name], ranges.get(name), choices.get(name), parsers.get(name), at, prefix
             )
         cls.check_combination({**cls.default_arguments(), **arguments}, where, prefix)
 
     @classmethod
-    def default_arguments(cls) -> dict[str, Any]:
-        """The defaults of ``cls``'s constructor (and of the bases it forwards ``**kwargs`` to)."""
-        defaults: dict[str, Any] = {}
-        for function in reversed(_forwarding_chain(cls)):
-            for name, p in inspect.signature(function).parameters.items():
-                if p.default is not inspect.Parameter.empty:
-                    defaults[name] = p.default
-        return defaults
+    def allowed_for(cls, name: str) -> str:
+        """What argument ``name`` of ``cls``'s constructor accepts, in words (:func:`allowed`)."""
+        hint = annotations_of(cls._signature_owner()).get(name, Any)
+        return allowed(
+            hint, cls._declared("argument_ranges").get(name), cls._declared("argument_choices").get(name)
+        )
 
     @classmethod
-    def check_combination(cls, arguments: dict[str, Any], where: str = "", prefix: str = "") -> None:
-        """Checks across arguments (``arguments``: every one, defaults filled in) and of nested kwargs;
+    def default_arguments(cls) -> dict[str, Any]:
+        """The defaults of ``cls``'s constructor (and of the bases it forwards ``**kwargs`` to)."""
+        return defaults_of(cls._signature_owner())
+
+    @classmethod
+    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
+        """Checks across arguments (``arguments``: every one, defaults filled in) and of nested kwargs
+        (their messages name ``source(where, prefix + name)``; nested checks get ``where`` as it is);
         none by default."""
 
     @staticmethod
@@ -298,3 +344,37 @@ class CheckedArguments:
         """A constructor's own arguments from its ``locals()`` taken first thing (``self`` and the
         ``super()`` cell dropped)."""
         return {k: v for k, v in local_variables.items() if k not in ("self", "__class__")}
+
+
+def checks_arguments(
+    ranges: Mapping[str, Bounds] | None = None,
+    choices: Mapping[str, tuple[str, ...]] | None = None,
+    parsers: Mapping[str, Callable[[str], Any]] | None = None,
+) -> Callable[[Callable], Callable]:
+    """Decorator: the function checks its arguments before it runs, as a :class:`CheckedArguments`
+    constructor does, and offers the same ``check_arguments(arguments, where, prefix)`` to check them
+    without calling it (e.g. an env factory's kwargs before ``gym.make``)."""
+
+    def decorate(function: Callable) -> Callable:
+        checker = type(
+            function.__name__,
+            (CheckedArguments,),
+            {
+                "argument_ranges": dict(ranges or {}),
+                "argument_choices": dict(choices or {}),
+                "argument_parsers": dict(parsers or {}),
+                "_signature_owner": classmethod(lambda cls: function),
+                "__module__": function.__module__,
+            },
+        )
+        signature = inspect.signature(function)
+
+        @functools.wraps(function)
+        def checked(*args: Any, **kwargs: Any) -> Any:
+            checker.check_arguments(signature.bind(*args, **kwargs).arguments)
+            return function(*args, **kwargs)
+
+        checked.check_arguments = checker.check_arguments  # type: ignore[attr-defined]
+        return checked
+
+    return decorate

@@ -24,6 +24,7 @@ import gymnasium as gym
 from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
 from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeEnv
 
+from sb3_alix.common.arguments import AT_LEAST_0, AT_LEAST_1, UNIT, checks_arguments
 from sb3_alix.envs.registration import ATARI100K_GAMES
 
 ACTION_REPEAT = 4
@@ -36,6 +37,17 @@ EVAL_KWARGS: dict[str, bool] = {"clip_rewards": False, "terminal_on_life_loss": 
 """Evaluation env: whole games (every life) and raw scores, as the paper reports them."""
 
 
+@checks_arguments(
+    ranges={
+        "frame_skip": AT_LEAST_1,
+        "screen_size": AT_LEAST_1,
+        "frame_stack": AT_LEAST_1,
+        "noop_max": AT_LEAST_0,
+        "repeat_action_probability": UNIT,
+        "max_episode_frames": AT_LEAST_1,
+    },
+    choices={"render_mode": ("rgb_array", "human")},
+)
 def make_atari100k(
     game: str,
     frame_skip: int = ACTION_REPEAT,
@@ -48,7 +60,8 @@ def make_atari100k(
     max_episode_frames: int = MAX_EPISODE_FRAMES,
     render_mode: str | None = None,
 ) -> gym.Env:
-    """One Atari 100k env (module docstring; defaults are paper table 7's).
+    """One Atari 100k env (module docstring; defaults are paper table 7's). The arguments are checked
+    first, against the ranges above; ``make_atari100k.check_arguments`` checks them without building.
 
     :param game: ALE ROM name in CamelCase, one of :data:`~sb3_alix.envs.registration.ATARI100K_GAMES`.
     :param repeat_action_probability: sticky actions (0 = off; 0.25 = Machado et al.'s protocol).
@@ -60,8 +73,6 @@ def make_atari100k(
 
     if game not in ATARI100K_GAMES:
         raise ValueError(f"unknown Atari 100k game {game!r}; valid: {list(ATARI100K_GAMES)}")
-    if not 0.0 <= repeat_action_probability <= 1.0:
-        raise ValueError(f"repeat_action_probability must be in [0, 1], got {repeat_action_probability}")
     gym.register_envs(ale_py)
     env = gym.make(
         f"ALE/{game}-v5",

@@ -13,14 +13,15 @@ import logging
 import math
 import os
 from collections import deque
-from collections.abc import Iterator
-from typing import Any
+from collections.abc import Iterator, Mapping
+from typing import Any, ClassVar
 
 import dm_env
 import gymnasium as gym
 import numpy as np
 from absl import logging as absl_logging
 
+from sb3_alix.common.arguments import AT_LEAST_1, POSITIVE, Bounds, CheckedArguments
 from sb3_alix.envs.registration import REACH_DUPLO, SelfTruncatingMixin
 
 # What to do when MuJoCo's renderer fails, per MUJOCO_GL value (others: GL_FIX_DEFAULT).
@@ -112,7 +113,7 @@ def _release_gl_contexts(error: BaseException) -> None:
             context._render_executor.terminate()
 
 
-class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
+class DMCPixelEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     """A dm_control task observed through stacked RGB frames.
 
     * observation: ``Box(0, 255, (3 * frame_stack, image_size, image_size), uint8)``, channel-first,
@@ -144,6 +145,15 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array"]}
+    argument_ranges: ClassVar[Mapping[str, Bounds]] = {
+        "image_size": AT_LEAST_1,
+        "action_repeat": AT_LEAST_1,
+        "frame_stack": AT_LEAST_1,
+        "time_limit": POSITIVE,
+    }
+    argument_choices: ClassVar[Mapping[str, tuple[str, ...]]] = {
+        "render_mode": tuple(metadata["render_modes"])
+    }
 
     def __init__(
         self,
@@ -157,15 +167,7 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         time_limit: float | None = None,
         render_mode: str | None = "rgb_array",
     ) -> None:
-        for name, value in (
-            ("image_size", image_size),
-            ("action_repeat", action_repeat),
-            ("frame_stack", frame_stack),
-        ):
-            if value < 1:
-                raise ValueError(f"{name} must be >= 1, got {value}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.check_arguments(self.given(locals()))
         if (domain, task) == REACH_DUPLO:
             time_limit = REACH_DUPLO_TIME_LIMIT if time_limit is None else time_limit
             self._env = _load_reach_duplo(time_limit)

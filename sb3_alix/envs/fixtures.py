@@ -8,11 +8,13 @@ The observation conventions are those of :class:`sb3_alix.envs.dmc.DMCPixelEnv`.
 from __future__ import annotations
 
 from collections import deque
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
+from sb3_alix.common.arguments import AT_LEAST_1, Bounds, CheckedArguments
 from sb3_alix.envs.registration import SelfTruncatingMixin
 
 # Discrete actions: stay, up (+y), down (-y), left (-x), right (+x).
@@ -20,7 +22,7 @@ DISCRETE_MOVES = np.array([[0, 0], [0, 1], [0, -1], [-1, 0], [1, 0]], dtype=np.f
 LUMA = np.array([0.299, 0.587, 0.114])
 
 
-class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
+class PixelReachEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     """Reach a random goal from pixels (ids ``pixel-reach`` and ``pixel-reach-discrete``).
 
     * observation: ``Box(0, 255, (C * frame_stack, image_size, image_size), uint8)``, channel-first,
@@ -50,6 +52,14 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    argument_ranges: ClassVar[Mapping[str, Bounds]] = {
+        "image_size": Bounds(8),
+        "frame_stack": AT_LEAST_1,
+        "episode_length": AT_LEAST_1,
+    }
+    argument_choices: ClassVar[Mapping[str, tuple[str, ...]]] = {
+        "render_mode": tuple(metadata["render_modes"])
+    }
     speed = 0.15
     agent_radius = 0.15
     goal_radius = 0.2
@@ -66,14 +76,7 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         random_goal: bool = True,
         render_mode: str | None = "rgb_array",
     ) -> None:
-        if image_size < 8:
-            raise ValueError(f"image_size must be >= 8, got {image_size}")
-        if frame_stack < 1 or episode_length < 1:
-            raise ValueError(
-                f"frame_stack and episode_length must be >= 1, got {frame_stack}, {episode_length}"
-            )
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.check_arguments(self.given(locals()))
         self.discrete, self.grayscale, self.random_goal = discrete, grayscale, random_goal
         self.image_size, self.frame_stack, self.episode_length = image_size, frame_stack, episode_length
         self.max_episode_steps = episode_length

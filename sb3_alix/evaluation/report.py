@@ -31,6 +31,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sb3_alix.common.arguments import AT_LEAST_1, POSITIVE, Bounds
 from sb3_alix.envs.atari import ACTION_REPEAT as ATARI_ACTION_REPEAT
 from sb3_alix.envs.registration import EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS, check_env_id
 from sb3_alix.evaluation import aggregates, score_ranges
@@ -51,7 +52,7 @@ from sb3_alix.evaluation.reference_dmc import (
 from sb3_alix.evaluation.score_ranges import FIXTURE_REFERENCES, REFERENCE_POLICIES, is_atari, is_fixture
 from sb3_alix.runs import EVALUATIONS, MARKER, run_number, seed_folders, zoo_run_dirs
 from sb3_alix.runs.options import SEED_BOUNDS, OneLineParser
-from sb3_alix.runs.validation import AT_LEAST_1, POSITIVE, Bounds, check_algo
+from sb3_alix.runs.validation import check_algo
 
 matplotlib.use("Agg")
 
