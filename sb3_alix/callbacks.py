@@ -5,12 +5,12 @@ Every ``freq`` calls it measures, on one fixed batch of stored transitions, the 
 and records them under ``diagnostics/`` in the SB3 logger (so TensorBoard gets them); see
 ``docs/diagnostics.md`` for the keys. It never changes training (see ``CriticMeasurement``).
 
-Algorithm families plug in through a :class:`DiagnosticsAdapter` (the
-:class:`~sb3_alix.diagnostics.Critic` interface): our agents through their own critic methods
-(:class:`TD3ALIXAdapter`, :class:`DQNALIXAdapter`); stock SB3 / sb3-contrib algorithms whose
-critic's / Q-network's features extractor is an :class:`~sb3_alix.extractors.ALIXCnn` through one
-adapter per family, the only place that knows their internals (:class:`ContinuousCriticAdapter`:
-SAC, TD3, DDPG, TQC; :class:`DiscreteQAdapter`: DQN, QR-DQN).
+The measured critic is a :class:`~sb3_alix.diagnostics.Critic`: our agents (every
+:class:`~sb3_alix.common.off_policy.ALIXOffPolicyAlgorithm`) implement it themselves; stock SB3 /
+sb3-contrib algorithms whose critic's / Q-network's features extractor is an
+:class:`~sb3_alix.extractors.ALIXCnn` through one :class:`DiagnosticsAdapter` per family, the only
+place that knows their internals (:class:`ContinuousCriticAdapter`: SAC, TD3, DDPG, TQC;
+:class:`DiscreteQAdapter`: DQN, QR-DQN).
 
 ``ALIXLoggingCallback`` logs ``alix/S`` and ``alix/nd`` of those stock algorithms' encoders, as our
 agents' ``train()`` does; ``ALIXDiagnosticsCallback`` is one, with the diagnostics on top.
@@ -36,27 +36,23 @@ from stable_baselines3.common.logger import Image
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch import nn
 
-from sb3_alix.agent_setup import bootstrapped_target
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
 from sb3_alix.common.log_keys import ALIX_PREFIX, record_updates
-from sb3_alix.diagnostics import CriticMeasurement, SelfOverfittingDetector, discounted_returns
-from sb3_alix.dqn_alix import DQNALIX
+from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target
+from sb3_alix.diagnostics import Critic, CriticMeasurement, SelfOverfittingDetector, discounted_returns
 from sb3_alix.extractors import ALIXCnn
-from sb3_alix.td3_alix import TD3ALIX
 
 __all__ = [
     "ADAPTERS",
     "ALIXDiagnosticsCallback",
     "ALIXLoggingCallback",
     "ContinuousCriticAdapter",
-    "DQNALIXAdapter",
     "DiagnosticsAdapter",
     "DiscreteQAdapter",
     "SelfOverfittingWarning",
-    "TD3ALIXAdapter",
-    "adapter_for",
     "candidate_transitions",
     "check_buffer",
+    "critic_for",
     "gather_transitions",
 ]
 
@@ -68,14 +64,12 @@ class SelfOverfittingWarning(UserWarning):
 
 
 # --------------------------------------------------------------------------------------------
-# Adapters: the Critic interface of each algorithm family
+# Adapters: the Critic of each stock algorithm family
 # --------------------------------------------------------------------------------------------
 class DiagnosticsAdapter(abc.ABC):
-    """One algorithm family as a :class:`~sb3_alix.diagnostics.Critic`: its encoder, its critic's
-    outputs from the encoder's *features*, its TD target and its training loss."""
-
-    records_alix = False
-    """Whether the algorithm's own ``train()`` logs ``alix/S`` and ``alix/nd`` (our agents' does)."""
+    """One stock algorithm family as a :class:`~sb3_alix.diagnostics.Critic`: its encoder, its
+    critic's outputs from the encoder's *features*, its TD target and its training loss, restated
+    from the family's ``train()``."""
 
     def __init__(self, model: BaseAlgorithm) -> None:
         self.model = model
@@ -114,63 +108,6 @@ class DiagnosticsAdapter(abc.ABC):
     @abc.abstractmethod
     def td_loss(self, outputs: Any, target: Any) -> th.Tensor:
         """The training loss whose gradient at the feature map is measured."""
-
-
-class TD3ALIXAdapter(DiagnosticsAdapter):
-    """:class:`~sb3_alix.td3_alix.TD3ALIX` and its variants, through their critic methods."""
-
-    model: TD3ALIX
-    records_alix = True
-
-    @classmethod
-    def matches(cls, model: BaseAlgorithm) -> bool:
-        return isinstance(model, TD3ALIX)
-
-    @property
-    def encoder(self) -> ALIXCnn:
-        return self.model.encoder
-
-    def outputs(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        return self.model.q_values(features, actions)
-
-    def td_target(self, batch: ReplayBufferSamples) -> th.Tensor:
-        return self.model.td_target(batch)
-
-    def td_loss(self, outputs: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
-        return self.model.critic_loss(outputs, target)
-
-
-class DQNALIXAdapter(DiagnosticsAdapter):
-    """:class:`~sb3_alix.dqn_alix.DQNALIX` and :class:`~sb3_alix.dqn_alix.DER` (C51, noisy nets in
-    eval mode, i.e. their mean weights, dueling), through their critic methods. Q is the expected Q
-    of the taken action, the target the mean of C51's projected target distribution; the loss is
-    the unweighted mean of the training's per-sample losses."""
-
-    model: DQNALIX
-    records_alix = True
-
-    @classmethod
-    def matches(cls, model: BaseAlgorithm) -> bool:
-        return isinstance(model, DQNALIX)
-
-    @property
-    def encoder(self) -> ALIXCnn:
-        return self.model.encoder
-
-    def outputs(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        return self.model.q_outputs(features, actions)
-
-    def q_values(self, outputs: th.Tensor) -> list[th.Tensor]:
-        return [self.model.expected_q(outputs)]
-
-    def td_target(self, batch: ReplayBufferSamples) -> th.Tensor:
-        return self.model.td_target(batch)
-
-    def target_values(self, target: th.Tensor) -> th.Tensor:
-        return self.model.target_value(target)
-
-    def td_loss(self, outputs: th.Tensor, target: th.Tensor) -> th.Tensor:
-        return self.model.critic_loss(outputs, target).mean()
 
 
 def _discounts(model: BaseAlgorithm, batch: ReplayBufferSamples) -> th.Tensor | float:
@@ -304,22 +241,20 @@ class DiscreteQAdapter(DiagnosticsAdapter):
         return F.smooth_l1_loss(outputs, target)
 
 
-ADAPTERS: list[type[DiagnosticsAdapter]] = [
-    TD3ALIXAdapter,
-    DQNALIXAdapter,
-    ContinuousCriticAdapter,
-    DiscreteQAdapter,
-]
-"""Tried in order by :func:`adapter_for`; insert a new family's adapter here (or pass it)."""
+ADAPTERS: list[type[DiagnosticsAdapter]] = [ContinuousCriticAdapter, DiscreteQAdapter]
+"""Tried in order by :func:`critic_for`; insert a new family's adapter here (or pass it)."""
 
 
-def adapter_for(model: BaseAlgorithm) -> DiagnosticsAdapter:
-    """The first adapter of :data:`ADAPTERS` that matches ``model``."""
+def critic_for(model: BaseAlgorithm) -> Critic:
+    """``model`` itself when it is one of our agents (it is a :class:`~sb3_alix.diagnostics.Critic`),
+    else the first adapter of :data:`ADAPTERS` that matches it."""
+    if isinstance(model, ALIXOffPolicyAlgorithm):
+        return model
     for cls in ADAPTERS:
         if cls.matches(model):
             return cls(model)
     raise ValueError(
-        f"no diagnostics adapter for {type(model).__name__}: it needs an ALIXCnn encoder (TD3ALIX, DQNALIX, "
+        f"no diagnostics critic for {type(model).__name__}: it needs an ALIXCnn encoder (TD3ALIX, DQNALIX, "
         f"or SAC/TD3/DDPG/TQC/DQN/QR-DQN with features_extractor_class=ALIXCnn); pass "
         f"adapter=<DiagnosticsAdapter subclass>"
     )
@@ -401,31 +336,33 @@ class ALIXLoggingCallback(BaseCallback):
     """Log ``alix/S`` (px) and ``alix/nd`` (mean ND since the last record) of every ``ALIXCnn`` of a
     stock SB3 / sb3-contrib algorithm, as our agents' ``train()`` does.
 
-    The critic's encoder (the adapter's: the one the TD loss trains, the paper's S) logs under
+    The critic's encoder (the one the TD loss trains, the paper's S) logs under
     ``alix/``, every other one under its module path, e.g. ``alix/actor/S`` (SAC/TD3's actor
     extractor). An encoder is recorded at the first step after a backward pass reached its
     ``NDProbe``, so its values land before SB3's next log dump; encoders no backward reaches
-    (target networks: no ND, an unchanging S) are never logged. On ``TD3ALIX`` / ``DQNALIX`` and
-    their variants it logs nothing: their ``train()`` records these keys itself.
+    (target networks: no ND, an unchanging S) are never logged. On our agents (``TD3ALIX``,
+    ``DQNALIX`` and their variants) it logs nothing: their ``train()`` records these keys itself.
 
     :param adapter: a :class:`DiagnosticsAdapter` subclass naming the critic's encoder (default:
-        :func:`adapter_for`).
+        :func:`critic_for`).
     """
 
     def __init__(self, adapter: type[DiagnosticsAdapter] | None = None, verbose: int = 0) -> None:
         super().__init__(verbose)
         self.adapter_class = adapter
-        self.adapter: DiagnosticsAdapter | None = None
+        self.critic: Critic | None = None
+        """The measured critic: our agent itself, or a stock family's adapter."""
         self.encoders: dict[str, ALIXCnn] = {}
         """Key prefix -> every ``ALIXCnn`` of the policy (none on our agents)."""
         self._backward_passes: dict[str, int] = {}
 
     def _init_callback(self) -> None:
-        self.adapter = self.adapter_class(self.model) if self.adapter_class else adapter_for(self.model)
-        modules = [] if self.adapter.records_alix else self.adapter.module.named_modules()
+        self.critic = self.adapter_class(self.model) if self.adapter_class else critic_for(self.model)
+        records_itself = isinstance(self.model, ALIXOffPolicyAlgorithm)
+        modules = [] if records_itself else self.critic.module.named_modules()
         found = [(name, module) for name, module in modules if isinstance(module, ALIXCnn)]
         self.encoders = {
-            ALIX_PREFIX if module is self.adapter.encoder else f"{ALIX_PREFIX}/{_module_path(name)}": module
+            ALIX_PREFIX if module is self.critic.encoder else f"{ALIX_PREFIX}/{_module_path(name)}": module
             for name, module in found
         }
         self._backward_passes = {prefix: e.nd_probe.backward_passes for prefix, e in self.encoders.items()}
@@ -461,7 +398,7 @@ class ALIXDiagnosticsCallback(ALIXLoggingCallback):
         map with the encoder's regulariser active (LIX / shifts, as training back-propagates through
         it) instead of off; Q-values, targets and the Jacobian are always the deterministic network's.
     :param seed: seeds the batch choice, the Hutchinson probes and the target noise of each call.
-    :param adapter: a :class:`DiagnosticsAdapter` subclass (default: :func:`adapter_for`).
+    :param adapter: a :class:`DiagnosticsAdapter` subclass (default: :func:`critic_for`).
 
     It also logs ``alix/S`` and ``alix/nd`` as :class:`ALIXLoggingCallback` does.
     """
@@ -568,5 +505,5 @@ class ALIXDiagnosticsCallback(ALIXLoggingCallback):
         return scalars
 
     def _compute(self) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-        result = self.measurement.measure(self.adapter)
+        result = self.measurement.measure(self.critic)
         return dict(result.scalars), result.images

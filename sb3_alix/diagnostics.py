@@ -3,8 +3,8 @@
 :class:`CriticMeasurement` measures one critic on one fixed batch; both the online
 :class:`~sb3_alix.callbacks.ALIXDiagnosticsCallback` and the offline experiment
 (:mod:`sb3_alix.analysis.offline`) use it, with the same keys (docs/diagnostics.md). It reads the
-critic through the small :class:`Critic` interface (the callback's adapters, the offline agent) and
-never a replay buffer or a logger. The rest are pure functions:
+critic through the small :class:`Critic` interface (our agents, the offline agent and the callback's
+adapters of stock SB3 algorithms implement it) and never a replay buffer or a logger. The rest are pure functions:
 
 * :func:`pearson` -- Pearson correlation of Q-values with their TD targets or Monte-Carlo returns
   (section 3.1, fig. "Q-values Pearson correlation"; appendix B for the online runs).
@@ -274,7 +274,8 @@ class CriticMeasurement:
     feature map (ND, ``nd_features_released``, the images) is taken through the same map, or with
     ``regularize=True`` through the map with the regularisers active (LIX mixing, shifts), as training
     back-propagates through it. Measuring never changes training: modes are restored module by module,
-    ``S`` never moves (the encoder's ``dual_steps_paused``), the global torch RNG is forked
+    ``S`` never moves (:meth:`~sb3_alix.extractors.ALIXCnn.dual_steps_paused` of the critic's encoder:
+    a drop-in encoder steps ``S`` inside backward passes), the global torch RNG is forked
     and seeded (``seed`` + measurement index), gradients are taken with ``torch.autograd.grad``
     w.r.t. the feature map and the input only.
 
@@ -317,13 +318,14 @@ class CriticMeasurement:
 
     def measure(self, critic: Critic) -> Measurement:
         """Measure ``critic`` now (see the class docstring for what is held fixed)."""
-        with self._isolated(critic.module, critic.encoder):
+        with self._isolated(critic):
             result = self._compute(critic)
         self.n_measurements += 1
         return result
 
     @contextlib.contextmanager
-    def _isolated(self, module: nn.Module, encoder: ALIXCnn | None = None) -> Iterator[None]:
+    def _isolated(self, critic: Critic) -> Iterator[None]:
+        module, encoder = critic.module, critic.encoder
         modes = [(m, m.training) for m in module.modules()]
         device = self.batch.observations.device
         cuda = [device.index or 0] if device.type == "cuda" else []
@@ -333,7 +335,7 @@ class CriticMeasurement:
                 if cuda:
                     th.cuda.manual_seed(self.seed + self.n_measurements)
                 module.train(False)
-                with encoder.dual_steps_paused() if encoder is not None else contextlib.nullcontext():
+                with contextlib.nullcontext() if encoder is None else encoder.dual_steps_paused():
                     yield
         finally:
             for m, mode in modes:

@@ -18,11 +18,10 @@ from sb3_alix.callbacks import (
     ALIXDiagnosticsCallback,
     ContinuousCriticAdapter,
     DiscreteQAdapter,
-    DQNALIXAdapter,
     SelfOverfittingWarning,
-    TD3ALIXAdapter,
     candidate_transitions,
 )
+from sb3_alix.diagnostics import CriticMeasurement
 from sb3_alix.dqn_alix import DER, DQNALIX, NoisyLinear
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.td3_alix import TD3ALIX
@@ -103,8 +102,8 @@ def td3_runs(tmp_path_factory):
 
 
 def test_logs_every_key_to_the_logger(td3_runs):
-    _, _, callback, capture, folder, _ = td3_runs
-    assert isinstance(callback.adapter, TD3ALIXAdapter)
+    model, _, callback, capture, folder, _ = td3_runs
+    assert callback.critic is model  # our agent is its own critic: no adapter
     assert callback.n_measurements == 5  # steps 60, 70, 80, 90, 100 (the batch needs a finished episode)
     last = capture.dumps[-1]
     for key in SCALARS:
@@ -228,7 +227,7 @@ def stock_run(cls, env_id, **kwargs):
 )
 def test_stock_sb3_algorithms_with_alixcnn(cls, env_id, kwargs, adapter, buffer_class):
     model, callback, capture = stock_run(cls, env_id, **kwargs)
-    assert type(callback.adapter) is adapter and type(model.replay_buffer) is buffer_class
+    assert type(callback.critic) is adapter and type(model.replay_buffer) is buffer_class
     assert callback.n_measurements == 3
     last = capture.dumps[-1]
     assert all(f"diagnostics/{key}" in last for key in SCALARS + IMAGES)
@@ -245,11 +244,39 @@ def test_stock_sb3_algorithms_with_alixcnn(cls, env_id, kwargs, adapter, buffer_
     assert returns[slots == 0][0] == pytest.approx(float(first @ model.gamma ** np.arange(50)))
 
 
+class BackwardInTarget(DiscreteQAdapter):
+    """DQN's critic whose target also back-propagates through the drop-in encoder in training mode, as
+    a family whose loss reaches the encoder's probe would."""
+
+    def td_target(self, batch):
+        self.encoder.train(True)
+        with th.enable_grad():
+            self.encoder(batch.observations).square().sum().backward()
+        self.encoder.train(False)
+        return super().td_target(batch)
+
+
+def test_a_measurement_pauses_the_dual_step_of_its_critics_encoder(one_torch_thread):
+    """A drop-in ALIXCnn steps S inside every backward pass; inside a measurement its critic's encoder
+    measures ND but S stays, while the same backward outside one moves S."""
+    model = DQN("CnnPolicy", gym.make("pixel-reach-discrete"), seed=0, buffer_size=200, learning_starts=100,
+                policy_kwargs=dict(features_extractor_class=ALIXCnn, net_arch=[32]))  # fmt: skip
+    model.learn(60)  # an episode and more in the buffer, no update
+    critic, batch = BackwardInTarget(model), model.replay_buffer.sample(8)
+    probe, shift = critic.encoder.nd_probe, critic.encoder.adaptive_shift
+    before, passes = shift.S.clone(), probe.backward_passes
+    CriticMeasurement(batch, np.arange(8.0), jacobian_batch_size=4).measure(critic)
+    assert probe.backward_passes == passes + 1 and probe.pop_mean_nd() is not None  # ND measured
+    assert th.equal(shift.S, before) and not probe.steps_paused  # S held, the pause lifted
+    critic.td_target(batch)
+    assert not th.equal(shift.S, before)
+
+
 def test_unknown_model_is_rejected():
     class Fake:
         pass
 
-    with pytest.raises(ValueError, match="no diagnostics adapter"):
+    with pytest.raises(ValueError, match="no diagnostics critic for Fake"):
         small_callback().init_callback(Fake())
 
 
@@ -319,7 +346,7 @@ def test_dqn_alix_and_der_scalars_by_hand(cls, one_torch_thread):
     model.set_logger(Logger(None, [Capture()]))
     callback = small_callback(freq=80, jacobian_batch_size=4)
     model.learn(80, callback=callback)
-    assert isinstance(callback.adapter, DQNALIXAdapter) and model._n_updates % 7 != 0
+    assert callback.critic is model and model._n_updates % 7 != 0
     scalars = callback.measure()
 
     model.policy.set_training_mode(False)  # the deterministic network: no A-LIX mixing

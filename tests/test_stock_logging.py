@@ -12,7 +12,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 import sb3_alix.envs  # noqa: F401  (env ids)
 from sb3_alix import TD3ALIX, ALIXCnn, ALIXLoggingCallback
 from sb3_alix.common.log_keys import record_updates
-from sb3_alix.layers import PRESETS
+from sb3_alix.common.recipes import PRESETS
 
 EPISODE = 25  # steps per fixture episode: the logs are dumped at 25 and 50, training starts at 25
 
@@ -51,7 +51,9 @@ def test_stock_algorithm_writes_s_and_nd_to_tensorboard(
         (event,) = events.Scalars(tag)  # in the dump at 50 only: nothing trained before the one at 25
         assert event.step == 2 * EPISODE and np.isfinite(event.value), tag
     for prefix in prefixes:
-        assert events.Scalars(f"{prefix}/S")[0].value != pytest.approx(PRESETS["released"].initial_shift)
+        assert events.Scalars(f"{prefix}/S")[0].value != pytest.approx(
+            PRESETS["released"].shift.initial_shift
+        )
         assert events.Scalars(f"{prefix}/nd")[0].value > 0
 
 
@@ -85,10 +87,16 @@ def test_an_encoder_without_adaptive_s_logs_nd_only(one_torch_thread):
 
 
 def test_our_agents_log_s_and_nd_themselves():
-    model = TD3ALIX("CnnPolicy", gym.make("pixel-reach"), buffer_size=200, policy_kwargs=dict(hidden_dim=32))
+    model = TD3ALIX(
+        "CnnPolicy",
+        gym.make("pixel-reach"),
+        buffer_size=200,
+        batch_size=16,
+        policy_kwargs=dict(hidden_dim=32),
+    )
     callback = ALIXLoggingCallback()
     callback.init_callback(model)
-    assert callback.encoders == {}  # TD3ALIX.train() records alix/S and alix/nd (record_updates)
+    assert callback.critic is model and callback.encoders == {}  # its train() records alix/S, alix/nd
 
 
 def test_record_updates_logs_the_tables_keys():

@@ -28,8 +28,8 @@ from gymnasium import spaces
 from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
-from sb3_alix.agent_setup import bootstrapped_target
 from sb3_alix.analysis.dataset import OfflineDataset, nstep_rewards, nstep_windows
+from sb3_alix.common.off_policy import bootstrapped_target
 from sb3_alix.extractors import ARCHITECTURES, ALIXCnn, conv_output_hw
 from sb3_alix.td3_alix.policies import build_actor_critic, clipped_noisy_action
 
