@@ -108,10 +108,35 @@ def test_double_q_target_uses_the_online_argmax(double_q, expected):
         discounts=th.ones(2, 1),
     )
     th.testing.assert_close(model.td_target(data), th.full((2, 1), expected))
-    # Huber(current Q(s, a) = 0, target) = |target| - 0.5 for |target| >= 1
-    th.testing.assert_close(
-        model.critic_loss(th.zeros(2, 1), model.td_target(data)), th.full((2,), expected - 0.5)
-    )
+    # Huber(current Q(s, a) = 0, target) = |target| - 0.5 for |target| >= 1, per sample, and their mean
+    target = model.td_target(data)
+    th.testing.assert_close(model.td_losses(th.zeros(2, 1), target), th.full((2,), expected - 0.5))
+    th.testing.assert_close(model.td_loss(th.zeros(2, 1), target), th.tensor(expected - 0.5))
+    th.testing.assert_close(model.target_values(target), target)
+    (q,) = model.q_values(th.full((2, 1), 4.0))
+    th.testing.assert_close(q, th.full((2, 1), 4.0))
+
+
+def test_distributional_critic_protocol():
+    """C51: outputs are the atom logits at the stored actions, q_values their expectation over the
+    support, target_values the projected target's mean, td_losses the cross-entropies."""
+    model = fixture_model()
+    shape = (3, *model.observation_space.shape)
+    observations = th.randint(0, 256, shape, dtype=th.uint8)
+    actions = th.tensor([[0], [2], [4]])
+    model.policy.set_training_mode(False)
+    with th.no_grad():
+        outputs = model.outputs(model.encoder(observations), actions)
+        logits = model.q_net.head(model.encoder(observations))
+    support = model.policy.support
+    assert outputs.shape == (3, support.numel())
+    th.testing.assert_close(outputs, logits[th.arange(3), actions.view(-1)])
+    (q,) = model.q_values(outputs)
+    th.testing.assert_close(q, (outputs.softmax(-1) * support).sum(-1, keepdim=True))
+    target = th.zeros(3, support.numel())
+    target[:, 0] = 1.0  # all mass on the lowest atom
+    th.testing.assert_close(model.target_values(target), th.full((3, 1), support[0].item()))
+    th.testing.assert_close(model.td_losses(outputs, target), -outputs.log_softmax(-1)[:, 0])
 
 
 def test_n_step_targets_from_the_buffer():
@@ -184,7 +209,9 @@ def test_der_has_no_regularizer_and_epsilon_greedy_variant():
     assert not any(isinstance(m, NoisyLinear) for m in plain.policy.modules())
     plain.learn(100)
     assert plain.exploration_rate < 1.0 and plain.q_net.head(th.zeros(1, 50)).shape == (1, 5)
-    with pytest.raises(ValueError, match="conflicts"):
+    with pytest.raises(
+        ValueError, match=r"^regularizer = 'none' conflicts with policy_kwargs.encoder_kwargs"
+    ):
         fixture_model(regularizer="none", policy_kwargs=dict(encoder_kwargs=dict(regularizer="alix")))
 
 

@@ -58,7 +58,7 @@ def test_actor_loss_never_reaches_encoder_or_s():
 
 
 def test_critic_interface_by_hand():
-    """td_target / q_values / critic_loss (what train() and the diagnostics use) against numpy:
+    """td_target / outputs / q_values / td_loss (what train() and the diagnostics use) against numpy:
     with std 0 the target action is the actor's mean."""
     model = fixture_model(n_steps=3)
     model.learn(80)
@@ -69,8 +69,11 @@ def test_critic_interface_by_hand():
         next_features = model.policy.encode(data.next_observations)
         next_q = th.cat(model.critic_target(next_features, model.actor(next_features)), 1).numpy()
         features = model.policy.encode(data.observations)
-        q1, q2 = model.q_values(features, data.actions)
-        loss = model.critic_loss((q1, q2), th.as_tensor(target)).item()
+        outputs = model.outputs(features, data.actions)
+        q1, q2 = model.q_values(outputs)
+        assert all(q is o for q, o in zip((q1, q2), outputs, strict=True))
+        loss = model.td_loss(outputs, th.as_tensor(target)).item()
+        assert th.equal(model.target_values(th.as_tensor(target)), th.as_tensor(target))
     r, d, g = (t.numpy() for t in (data.rewards, data.dones, data.discounts))
     assert np.allclose(g, 0.99**3) and (d == 0).all()  # mid-episode 3-step windows (50-step episodes)
     np.testing.assert_allclose(target, r + (1 - d) * g * next_q.min(1, keepdims=True), rtol=1e-5)
@@ -190,7 +193,9 @@ def test_save_load_round_trip_and_identical_continuation(tmp_path):
 def test_bad_configurations_fail_clearly():
     with pytest.raises(AssertionError, match="only supports"):
         TD3ALIX("CnnPolicy", gym.make("pixel-reach-discrete"), **SMALL)
-    with pytest.raises(ValueError, match="conflicts"):
+    with pytest.raises(
+        ValueError, match=r"^regularizer = 'none' conflicts with policy_kwargs.encoder_kwargs"
+    ):
         TD3ALIX(
             "CnnPolicy",
             gym.make("pixel-reach"),
@@ -200,7 +205,7 @@ def test_bad_configurations_fail_clearly():
     with pytest.raises(ValueError, match="linear"):
         TD3ALIX("CnnPolicy", gym.make("pixel-reach"), std_schedule="linear(1.0, 0.1)", **SMALL)
     with pytest.raises(ValueError, match="3-D uint8 Box observation space"):
-        TD3ALIX("CnnPolicy", gym.make("Pendulum-v1"), **SMALL)
+        TD3ALIX("CnnPolicy", gym.make("Pendulum-v1"), obs_frame_stack=1, **SMALL)
 
 
 @pytest.mark.parametrize(
