@@ -20,14 +20,19 @@ setup: $(STAMP)
 train: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) train.py --algo td3_alix --env dmc-cheetah-run --demo --seed 0
 
+# the suites run in parallel, one pytest-xdist worker per core (at most 4), each test and every run it
+# starts on one thread: small convolutions on an oversubscribed CPU run many times slower with more
+JOBS   ?= $(shell n=$$(nproc 2>/dev/null || echo 2); [ $$n -gt 4 ] && n=4; echo $$n)
+PYTEST := MUJOCO_GL=$${MUJOCO_GL:-egl} OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -n $(JOBS) --dist worksteal
+
 test: $(STAMP)
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q
+	$(PYTEST)
 
 test-slow: $(STAMP)
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -m slow
+	$(PYTEST) -m slow
 
 science: $(STAMP)
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -m science
+	$(PYTEST) -m science
 
 benchmark: $(STAMP)
 	$(PY) benchmarks/bench_layers.py

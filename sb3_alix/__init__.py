@@ -27,7 +27,6 @@ _default_renderer(_os.environ)
 
 import sb3_alix.envs  # noqa: E402,F401  (registers the gymnasium ids)
 from sb3_alix.callbacks import ALIXDiagnosticsCallback, ALIXLoggingCallback  # noqa: E402
-from sb3_alix.common.recipes import PRESETS  # noqa: E402
 from sb3_alix.dqn_alix import DER, DQNALIX  # noqa: E402
 from sb3_alix.extractors import ALIXCnn  # noqa: E402
 from sb3_alix.layers import (  # noqa: E402
@@ -41,6 +40,7 @@ from sb3_alix.layers import (  # noqa: E402
     nd_score,
     regularization,
 )
+from sb3_alix.recipes import PRESETS  # noqa: E402
 from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug  # noqa: E402
 
 __version__ = "0.1.0"

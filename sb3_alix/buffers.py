@@ -77,7 +77,7 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_alix.common.arguments import (
+from sb3_alix.arguments import (
     AT_LEAST_0,
     AT_LEAST_1,
     POSITIVE,

@@ -26,8 +26,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_alix.common.arguments import AT_LEAST_0, AT_LEAST_1, CheckedArguments, annotations_of
-from sb3_alix.common.recipes import PRESETS, recipe
+from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, CheckedArguments, Where, annotations_of, source
 from sb3_alix.fast_path import PRECISIONS, autocast, memory_format
 from sb3_alix.layers import (
     ALIX,
@@ -37,6 +36,7 @@ from sb3_alix.layers import (
     NDProbe,
     RandomShift,
 )
+from sb3_alix.recipes import PRESETS, recipe
 
 REGULARIZERS = ("alix", "lix", "shift", "adaptive_shift", "none")
 ARCHITECTURES = {
@@ -65,7 +65,7 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
         is tuned by the A-LIX dual objective) or ``"none"``.
     :param alix_layers: ``"all"`` (after every ReLU, one shared S; paper DMC) or ``"last"`` (after
         the final ReLU; paper Atari). Default: the preset's.
-    :param preset: the A-LIX numbers and layers of a recipe (:mod:`sb3_alix.common.recipes`):
+    :param preset: the A-LIX numbers and layers of a recipe (:mod:`sb3_alix.recipes`):
         ``"released"`` (the authors' code; DMC default), ``"paper"`` (table 6) or ``"atari"`` (table 7;
         default for ``arch="atari"``).
     :param per_sample: one mixing shift per batch element instead of one per batch (released).
@@ -191,11 +191,11 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
             self.nd_probe.steps_paused = previous
 
     @classmethod
-    def check_combination(cls, arguments: dict, where: str = "", prefix: str = "") -> None:
+    def check_combination(cls, arguments: dict, where: Where = "", prefix: str = "") -> None:
         shared = arguments.get("adaptive_shift")
         if shared is not None and arguments["regularizer"] not in ("alix", "adaptive_shift"):
             raise ValueError(
-                f"{prefix}adaptive_shift (a shared S){where}: needs regularizer 'alix' or 'adaptive_shift', "
+                f"{prefix}adaptive_shift (a shared S){source(where, prefix + 'adaptive_shift')}: needs regularizer 'alix' or 'adaptive_shift', "
                 f"not {arguments['regularizer']!r}"
             )
         if arguments.get("alix_kwargs"):
@@ -203,7 +203,7 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
             unknown = sorted(set(arguments["alix_kwargs"]) - set(allowed))
             if unknown:
                 raise ValueError(
-                    f"{prefix}alix_kwargs.{unknown[0]}{where}: unknown; valid: {', '.join(sorted(allowed))}"
+                    f"{prefix}alix_kwargs.{unknown[0]}{source(where, prefix + 'alix_kwargs')}: unknown; valid: {', '.join(sorted(allowed))}"
                 )
 
     def preprocess(self, observations: th.Tensor) -> th.Tensor:

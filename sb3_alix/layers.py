@@ -12,7 +12,7 @@ Paper: Cetin et al., "Stabilizing Off-Policy Deep Reinforcement Learning from Pi
 * :class:`RandomShift` / :class:`AdaptiveRandomShift` -- DrQ-v2 image augmentation (baselines).
 
 Conventions. ``S`` is always the maximum shift radius in *pixels*: shifts are drawn uniformly in
-``[-S, S]``; the numbers of each preset are in :mod:`sb3_alix.common.recipes`.
+``[-S, S]``; the numbers of each preset are in :mod:`sb3_alix.recipes`.
 
 How the dual update works. The gradient of eq. 3 w.r.t. ``S`` is ``target - ND``; it needs only the
 gradient map that backprop delivers to the last mixing layer. :class:`NDProbe` sits there and measures

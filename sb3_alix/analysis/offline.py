@@ -47,7 +47,7 @@ from sb3_alix.analysis.dataset import (
 )
 from sb3_alix.analysis.measurements import CriticProbe, fixed_batch_indices
 from sb3_alix.analysis.report import write_outputs
-from sb3_alix.common.arguments import AT_LEAST_0, AT_LEAST_1, OPEN_UNIT, POSITIVE, UNIT, Bounds, matches
+from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, OPEN_UNIT, POSITIVE, UNIT, Bounds, matches
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.runs.options import OneLineParser
 

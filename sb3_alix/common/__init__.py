@@ -1,3 +1,4 @@
-"""What our off-policy agents share: the agent base (:mod:`~sb3_alix.common.off_policy`), the agent
-recipes (:mod:`~sb3_alix.common.recipes`), the argument checks every constructor runs
-(:mod:`~sb3_alix.common.arguments`) and the A-LIX log keys (:mod:`~sb3_alix.common.log_keys`)."""
+"""What our off-policy agents share: the agent base (:mod:`~sb3_alix.common.off_policy`), the policy
+base (:mod:`~sb3_alix.common.policies`) and the A-LIX log keys (:mod:`~sb3_alix.common.log_keys`). The
+argument checks every constructor runs are :mod:`sb3_alix.arguments`, the presets' recipes
+:mod:`sb3_alix.recipes`."""

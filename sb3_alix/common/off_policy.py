@@ -2,7 +2,7 @@
 
 It owns what the agents share, so that each keeps only its maths and its ``train()``: the encoder
 options merged into ``policy_kwargs``, the checks of every argument (SB3's own included), the recipe
-of the preset read once (:mod:`sb3_alix.common.recipes`), the frame-deduplicating n-step replay with
+of the preset read once (:mod:`sb3_alix.recipes`), the frame-deduplicating n-step replay with
 the env's frame stack, ``learn``, the explicit dual step of ``S``, the A-LIX logging and the save lists.
 Our agents implement the diagnostics' critic protocol (:class:`sb3_alix.diagnostics.Critic`) under its
 names, so the callbacks measure them directly.
@@ -19,10 +19,9 @@ from typing import Any, ClassVar
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.type_aliases import MaybeCallback, TrainFrequencyUnit
 
-from sb3_alix.buffers import FrameStackNStepReplayBuffer, ready_to_sample
-from sb3_alix.common.arguments import (
+from sb3_alix.arguments import (
     AT_LEAST_0,
     AT_LEAST_1,
     OPEN_UNIT,
@@ -30,13 +29,19 @@ from sb3_alix.common.arguments import (
     UNIT,
     Bounds,
     CheckedArguments,
+    Where,
+    source,
 )
-from sb3_alix.common.recipes import Recipe, recipe
+from sb3_alix.buffers import FrameStackNStepReplayBuffer, ready_to_sample
 from sb3_alix.extractors import REGULARIZERS, ALIXCnn
 from sb3_alix.fast_path import PRECISIONS
+from sb3_alix.recipes import Recipe, recipe
 from sb3_alix.saving import AtomicSave
 
 __all__ = ["ALIXOffPolicyAlgorithm", "bootstrapped_target", "merge_options"]
+
+# replay buffer arguments SB3's ``_setup_model`` passes itself
+SB3_BUFFER_ARGUMENTS = frozenset({"buffer_size", "n_envs", "optimize_memory_usage"})
 
 
 def bootstrapped_target(
@@ -97,7 +102,11 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         "obs_frame_stack": AT_LEAST_1,
         "stats_window_size": AT_LEAST_1,
     }
-    argument_choices = {"regularizer": REGULARIZERS, "precision": PRECISIONS}
+    argument_choices = {
+        "regularizer": REGULARIZERS,
+        "precision": PRECISIONS,
+        "train_freq": tuple(unit.value for unit in TrainFrequencyUnit),  # the unit of a (count, unit) pair
+    }
 
     @staticmethod
     def base_arguments(arguments: dict[str, Any]) -> dict[str, Any]:
@@ -176,14 +185,21 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         self.lix_in_target = lix_in_target
 
     @classmethod
-    def check_combination(cls, arguments: dict[str, Any], where: str = "", prefix: str = "") -> None:
+    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
         """``batch_size <= buffer_size``; ``policy_kwargs`` against the policy, ``replay_buffer_kwargs``
-        against the buffer the agent builds."""
+        against the buffer the agent builds (less what SB3 passes it itself)."""
         batch, buffer = arguments["batch_size"], arguments["buffer_size"]
         if batch > buffer:
             raise ValueError(
-                f"{prefix}batch_size = {batch}{where} is larger than buffer_size = {buffer}: "
-                "batch_size must be <= buffer_size"
+                f"{prefix}batch_size = {batch}{source(where, prefix + 'batch_size')} is larger than "
+                f"buffer_size = {buffer}{source(where, prefix + 'buffer_size')}: batch_size must be <= buffer_size"
+            )
+        sb3_sets = sorted(set(arguments.get("replay_buffer_kwargs") or {}) & SB3_BUFFER_ARGUMENTS)
+        if sb3_sets:
+            path = f"{prefix}replay_buffer_kwargs.{sb3_sets[0]}"
+            raise ValueError(
+                f"{path} = {arguments['replay_buffer_kwargs'][sb3_sets[0]]!r}{source(where, path)}: set by the "
+                f"agent itself ({', '.join(sorted(SB3_BUFFER_ARGUMENTS))}); use the agent's own argument"
             )
         policy = arguments["policy"]
         policy_cls = cls.policy_aliases.get(policy, policy) if isinstance(policy, str) else policy

@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_alix.common.arguments import AT_LEAST_1, CheckedArguments
+from sb3_alix.arguments import AT_LEAST_1, CheckedArguments, Where, source
 from sb3_alix.extractors import ALIXCnn
 
 __all__ = ["ALIXPolicy"]
@@ -41,12 +41,13 @@ class ALIXPolicy(CheckedArguments, BasePolicy):
     argument_ranges = {"features_dim": AT_LEAST_1, "hidden_dim": AT_LEAST_1}
 
     @classmethod
-    def check_combination(cls, arguments: dict[str, Any], where: str = "", prefix: str = "") -> None:
+    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
         encoder_kwargs = arguments.get("encoder_kwargs") or {}
         fixed = [key for key in cls.policy_encoder_arguments if key in encoder_kwargs]
         if fixed:
+            path = f"{prefix}encoder_kwargs.{fixed[0]}"
             raise ValueError(
-                f"{prefix}encoder_kwargs.{fixed[0]} = {encoder_kwargs[fixed[0]]!r}{where}: set by the policy "
+                f"{path} = {encoder_kwargs[fixed[0]]!r}{source(where, path)}: set by the policy "
                 f"(use {prefix}features_dim for the features' size)"
             )
         ALIXCnn.check_arguments(encoder_kwargs, where, f"{prefix}encoder_kwargs.")

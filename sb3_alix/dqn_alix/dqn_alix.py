@@ -19,12 +19,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import LinearSchedule
 
+from sb3_alix.arguments import AT_LEAST_1, POSITIVE, UNIT
 from sb3_alix.buffers import (
     FrameStackNStepReplayBuffer,
     PrioritizedFrameStackNStepReplayBuffer,
     ready_to_sample,
 )
-from sb3_alix.common.arguments import AT_LEAST_1, POSITIVE, UNIT
 from sb3_alix.common.log_keys import record_updates
 from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target, merge_options
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection

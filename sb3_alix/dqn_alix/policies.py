@@ -19,7 +19,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_alix.common.arguments import AT_LEAST_0, Bounds
+from sb3_alix.arguments import AT_LEAST_0, Bounds, Where, source
 from sb3_alix.common.off_policy import bootstrapped_target
 from sb3_alix.common.policies import ALIXPolicy
 from sb3_alix.extractors import ALIXCnn
@@ -179,11 +179,11 @@ class DQNALIXPolicy(ALIXPolicy):
     argument_ranges = {"sigma0": AT_LEAST_0, "n_atoms": Bounds(2)}
 
     @classmethod
-    def check_combination(cls, arguments: dict[str, Any], where: str = "", prefix: str = "") -> None:
+    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
         super().check_combination(arguments, where, prefix)
         if arguments["distributional"] and not arguments["v_min"] < arguments["v_max"]:
             raise ValueError(
-                f"{prefix}v_min = {arguments['v_min']} and {prefix}v_max = {arguments['v_max']}{where}: "
+                f"{prefix}v_min = {arguments['v_min']} and {prefix}v_max = {arguments['v_max']}{source(where, prefix + 'v_min')}: "
                 "need v_min < v_max"
             )
 

@@ -24,7 +24,7 @@ import gymnasium as gym
 from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
 from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeEnv
 
-from sb3_alix.common.arguments import AT_LEAST_0, AT_LEAST_1, UNIT, checks_arguments
+from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, UNIT, checks_arguments
 from sb3_alix.envs.registration import ATARI100K_GAMES
 
 ACTION_REPEAT = 4

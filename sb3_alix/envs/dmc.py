@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from absl import logging as absl_logging
 
-from sb3_alix.common.arguments import AT_LEAST_1, POSITIVE, Bounds, CheckedArguments
+from sb3_alix.arguments import AT_LEAST_1, POSITIVE, Bounds, CheckedArguments
 from sb3_alix.envs.registration import REACH_DUPLO, SelfTruncatingMixin
 
 # What to do when MuJoCo's renderer fails, per MUJOCO_GL value (others: GL_FIX_DEFAULT).

@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from sb3_alix.common.arguments import AT_LEAST_1, Bounds, CheckedArguments
+from sb3_alix.arguments import AT_LEAST_1, Bounds, CheckedArguments
 from sb3_alix.envs.registration import SelfTruncatingMixin
 
 # Discrete actions: stay, up (+y), down (-y), left (-x), right (+x).

@@ -31,7 +31,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sb3_alix.common.arguments import AT_LEAST_1, POSITIVE, Bounds
+from sb3_alix.arguments import AT_LEAST_1, POSITIVE, Bounds
 from sb3_alix.envs.atari import ACTION_REPEAT as ATARI_ACTION_REPEAT
 from sb3_alix.envs.registration import EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS, check_env_id
 from sb3_alix.evaluation import aggregates, score_ranges

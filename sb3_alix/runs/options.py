@@ -19,13 +19,11 @@ from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, Bounds
 from sb3_alix.envs.atari import EVAL_KWARGS
 from sb3_alix.envs.registration import ATARI100K_TASKS, DMC_TASKS, check_env_id
 from sb3_alix.runs import layout
 from sb3_alix.runs.validation import (
-    AT_LEAST_0,
-    AT_LEAST_1,
-    Bounds,
     check_action_space,
     check_algo,
     check_env_kwargs,

@@ -2,7 +2,7 @@
 
 Each error is one ``ValueError`` line naming the parameter, its value (and where it was set) and what
 is allowed. The hyperparameters are checked by the algorithm class itself
-(:meth:`~sb3_alix.common.arguments.CheckedArguments.check_arguments`, which goes on into the policy, the
+(:meth:`~sb3_alix.arguments.CheckedArguments.check_arguments`, which goes on into the policy, the
 encoder and the replay buffer: the checks a Python user gets); here only what is the command line's:
 
 * the algorithm key, and whether the env's action space fits the algorithm;
@@ -25,8 +25,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_alix.common.arguments import (  # AT_LEAST_0, Bounds: options.py still imports them from here
-    AT_LEAST_0,  # noqa: F401
+from sb3_alix.arguments import (
     AT_LEAST_1,
     Bounds,
     annotations_of,

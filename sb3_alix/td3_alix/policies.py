@@ -142,7 +142,7 @@ def build_actor_critic(
     """DrQ-v2's actor, critic and critic target (a frozen copy of the critic), initialised: actor
     and trunks orthogonal with gain 1, the Q heads with the gain of ``q_head_init`` (see the module
     docstring), zero biases. An agent takes ``q_heads`` / ``q_head_init`` from its preset's recipe
-    (:mod:`sb3_alix.common.recipes`).
+    (:mod:`sb3_alix.recipes`).
     """
     if q_head_init not in Q_HEAD_GAINS:
         raise ValueError(f"q_head_init must be one of {sorted(Q_HEAD_GAINS)}, got {q_head_init!r}")

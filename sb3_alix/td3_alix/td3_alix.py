@@ -18,12 +18,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update
 
+from sb3_alix.arguments import AT_LEAST_1, POSITIVE
 from sb3_alix.buffers import ready_to_sample
-from sb3_alix.common.arguments import AT_LEAST_1, POSITIVE
 from sb3_alix.common.log_keys import record_updates
 from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target
-from sb3_alix.common.recipes import Recipe
 from sb3_alix.layers import regularization
+from sb3_alix.recipes import Recipe
 from sb3_alix.schedules import parse_schedule
 from sb3_alix.td3_alix.policies import CnnPolicy, TD3ALIXPolicy, clipped_noisy_action
 
@@ -59,7 +59,7 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
         autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
     :param channels_last: the encoder convolves in channels-last memory format.
 
-    The preset's recipe (:mod:`sb3_alix.common.recipes`, ``policy_kwargs.encoder_kwargs.preset``) sets
+    The preset's recipe (:mod:`sb3_alix.recipes`, ``policy_kwargs.encoder_kwargs.preset``) sets
     the critic's ``q_heads`` / ``q_head_init`` unless ``policy_kwargs`` does, and the replay buffer's
     ``tail_windows`` unless ``replay_buffer_kwargs`` does: ``released`` is the authors' code (its
     critic; no n-step window starts in an episode's last ``n - 1`` transitions), the other presets
