@@ -13,7 +13,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_alix.common.arguments import annotations_of, describe, matches
+from sb3_alix.arguments import annotations_of, describe, matches
 from sb3_alix.envs.registration import FIXTURE_TASKS, action_space_type
 from sb3_alix.runs import options
 from sb3_alix.td3_alix import TD3ALIX
