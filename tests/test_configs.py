@@ -22,6 +22,7 @@ from torch import nn
 from sb3_alix.dqn_alix import NoisyLinear
 from sb3_alix.envs import make_env
 from sb3_alix.envs.atari import make_atari100k
+from sb3_alix.envs.dmc import DMCPixelEnv
 from sb3_alix.envs.registration import (
     ATARI100K_TASKS,
     EASY_TASKS,
@@ -162,7 +163,7 @@ def _token(module: nn.Module) -> str | None:
     if isinstance(module, ALIX):
         return "alix"
     if isinstance(module, LIX):
-        return f"lix({module.max_shift:g})"
+        return f"lix({module.fixed_radius:g})"
     if isinstance(module, RandomShift):
         return f"shift(pad {module.pad})"
     if isinstance(module, AdaptiveRandomShift):
@@ -293,12 +294,17 @@ def _defaults(fn) -> dict:
 
 
 def from_signatures(algo: str, entry: dict) -> dict:
-    """Constructor defaults (algorithm and policy) merged with a config entry, in :func:`observed`'s keys."""
+    """Constructor defaults (algorithm and policy) merged with a config entry, in :func:`observed`'s keys;
+    the frame stack the benchmark env's default."""
     cls = ALGORITHMS[algo]
     values = _defaults(cls.__init__) | {k: v for k, v in entry.items() if k != "policy_kwargs"}
     values |= _defaults(cls.policy_aliases[entry["policy"]].__init__) | entry.get("policy_kwargs", {})
     if "std_schedule" in values:
         values["std_schedule"] = _linear(parse_schedule(values["std_schedule"]))
+    if values.get("obs_frame_stack") is None:  # the agents read it from the env
+        values["obs_frame_stack"] = _defaults(make_atari100k if algo in ATARI_KEYS else DMCPixelEnv)[
+            "frame_stack"
+        ]
     return values
 
 
@@ -372,8 +378,6 @@ def test_presets_are_the_tables_a_lix_numbers():
 
 
 def test_env_defaults_are_the_tables():
-    from sb3_alix.envs.dmc import DMCPixelEnv
-
     def defaults(fn) -> dict:
         return {k: p.default for k, p in inspect.signature(fn).parameters.items()}
 
