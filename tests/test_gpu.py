@@ -12,6 +12,7 @@ import torch as th
 from test_buffers import ACTIONS, FakeVecNormalize, StackedEnvs, image_space
 
 import sb3_alix.envs  # noqa: F401  (env ids)
+from sb3_alix import PRESETS
 from sb3_alix.buffers import (
     FrameStackNStepReplayBuffer,
     PinnedStaging,
@@ -168,9 +169,13 @@ def test_nd_score_on_cuda_equals_cpu(form, float64_mean):
         )
 
 
+def released_shift() -> AdaptiveShift:
+    return AdaptiveShift(**PRESETS["released"].shift.as_kwargs())
+
+
 def test_dual_step_through_the_probe_on_cuda_equals_cpu():
     def steps(device):
-        shift = AdaptiveShift.from_preset("released").to(device)
+        shift = released_shift().to(device)
         probe = NDProbe(shift).train()
         for grad in gradient_maps():
             z = th.zeros(grad.shape, device=device, requires_grad=True)
@@ -179,7 +184,7 @@ def test_dual_step_through_the_probe_on_cuda_equals_cpu():
         return [t.detach().cpu() for t in (shift.S, shift.adam_m, shift.adam_v, shift.adam_steps)]
 
     want = steps("cpu")
-    assert want[0].item() != AdaptiveShift.from_preset("released").S.item() and want[3].item() == 5
+    assert want[0].item() != released_shift().S.item() and want[3].item() == 5
     for got, expected in zip(steps(CUDA), want, strict=True):
         th.testing.assert_close(got, expected, rtol=1e-5, atol=1e-7)
 
