@@ -12,7 +12,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 import sb3_alix.envs  # noqa: F401  (env ids)
 from sb3_alix import TD3ALIX, ALIXCnn, ALIXLoggingCallback
 from sb3_alix.common.log_keys import record_updates
-from sb3_alix.common.recipes import PRESETS
+from sb3_alix.recipes import PRESETS
 
 EPISODE = 25  # steps per fixture episode: the logs are dumped at 25 and 50, training starts at 25
 
