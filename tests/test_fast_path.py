@@ -100,16 +100,19 @@ def test_encoder_fast_paths_match_float32(regularizer):
 
 def test_fast_path_arguments_are_checked_and_merged():
     env = gym.make("pixel-reach")
-    with pytest.raises(ValueError, match=r"precision must be one of \('float32', 'bf16'\), got 'fp16'"):
+    with pytest.raises(ValueError, match=r"^precision = 'fp16': must be one of 'float32', 'bf16'$"):
         TD3ALIX("CnnPolicy", env, precision="fp16")
-    with pytest.raises(ValueError, match="channels_last must be True or False, got 1"):
+    with pytest.raises(ValueError, match=r"^channels_last = 1: must be a bool \(True/False\)$"):
         TD3ALIX("CnnPolicy", env, channels_last=1)
     conflict = dict(encoder_kwargs=dict(precision="float32", channels_last=False))
-    with pytest.raises(ValueError, match="precision='bf16' conflicts with policy_kwargs.encoder_kwargs"):
+    with pytest.raises(
+        ValueError,
+        match=r"^precision = 'bf16' conflicts with policy_kwargs.encoder_kwargs.precision = 'float32'$",
+    ):
         TD3ALIX("CnnPolicy", env, precision="bf16", policy_kwargs=conflict)
-    model = TD3ALIX("CnnPolicy", env, precision="bf16", channels_last=True, buffer_size=100)
+    model = TD3ALIX("CnnPolicy", env, precision="bf16", channels_last=True, buffer_size=100, batch_size=16)
     assert model.encoder.precision == "bf16" and model.encoder.channels_last
-    default = TD3ALIX("CnnPolicy", env, buffer_size=100)
+    default = TD3ALIX("CnnPolicy", env, buffer_size=100, batch_size=16)
     assert "precision" not in default.policy_kwargs["encoder_kwargs"]  # float32 kwargs as before
 
 
