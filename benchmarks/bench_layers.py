@@ -41,9 +41,9 @@ class GridSampleLIX(LIX):
         if not self.active:
             return z
         batch, _, height, width = z.shape
-        pad = math.ceil(self.max_shift) + 1
+        pad = math.ceil(self.fixed_radius) + 1
         padded = F.pad(z, (pad,) * 4, mode="replicate")
-        dx, dy = sample_shifts(batch, self.max_shift, per_sample=False, device=z.device)
+        dx, dy = sample_shifts(batch, self.fixed_radius, per_sample=False, device=z.device)
         xs = th.arange(width, dtype=z.dtype, device=z.device) + pad + dx
         ys = th.arange(height, dtype=z.dtype, device=z.device) + pad + dy
         # align_corners=True: normalised -1 / +1 are the centres of the first / last padded pixel
@@ -58,7 +58,7 @@ def encoder_variants() -> dict[str, th.nn.Module]:
     grid = ALIXCnn(space, regularizer="lix", projection=False)
     for i, m in enumerate(grid.convs):
         if isinstance(m, LIX):
-            grid.convs[i] = GridSampleLIX(m.max_shift)
+            grid.convs[i] = GridSampleLIX(m.fixed_radius)
     return {
         "plain (no regulariser)": ALIXCnn(space, regularizer="none", projection=False),
         "A-LIX per batch (default)": ALIXCnn(space, regularizer="alix", projection=False),
