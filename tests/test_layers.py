@@ -8,7 +8,6 @@ import torch as th
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_alix.common.recipes import PRESETS, recipe
 from sb3_alix.layers import (
     ALIX,
     LIX,
@@ -21,6 +20,7 @@ from sb3_alix.layers import (
     nd_score,
     regularization,
 )
+from sb3_alix.recipes import PRESETS, recipe
 
 
 def bilinear_by_hand(z: np.ndarray, dx: float, dy: float) -> np.ndarray:
