@@ -38,7 +38,7 @@ from torch import nn
 
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
 from sb3_alix.common.log_keys import ALIX_PREFIX, record_updates
-from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target
+from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target, summed_mse
 from sb3_alix.diagnostics import Critic, CriticMeasurement, SelfOverfittingDetector, discounted_returns
 from sb3_alix.extractors import ALIXCnn
 
@@ -179,8 +179,8 @@ class ContinuousCriticAdapter(DiagnosticsAdapter):
     def td_loss(self, outputs: Any, target: th.Tensor) -> th.Tensor:
         if self.quantiles:
             return quantile_huber_loss(outputs, target, sum_over_quantiles=False)
-        loss = sum(F.mse_loss(q, target) for q in outputs)
-        return 0.5 * loss if self.soft else loss  # type: ignore[return-value]
+        loss = summed_mse(outputs, target)
+        return 0.5 * loss if self.soft else loss
 
 
 class DiscreteQAdapter(DiagnosticsAdapter):

@@ -519,7 +519,7 @@ class NDProbe(nn.Module):
     :meth:`measure_next` (our agents: every update that steps ``S`` or logs ND); otherwise every
     ``log_every``-th pass (those whose index in :attr:`backward_passes` is a multiple of it), or every
     pass when the probe steps ``shift`` itself. The measured values accumulate until :meth:`pop_mean_nd`
-    reads them (for logging); :attr:`last_nd` is the latest, until :meth:`take_last_nd` consumes it.
+    reads them (for logging); :attr:`last_nd` is the latest, handed once to a dual step by :meth:`take_last_nd`.
 
     :param shift: the ``S`` to step inside the backward after each measurement: only for an encoder
         dropped into a stock SB3 algorithm, whose ``train()`` cannot call the step (``None``: measure only).
@@ -536,6 +536,7 @@ class NDProbe(nn.Module):
         self.backward_passes = 0
         self.steps_paused = False
         self.last_nd: th.Tensor | None = None
+        self._last_nd_taken = True
         self._measure_next: bool | None = None
         self._nd_sum: th.Tensor | None = None
         self._nd_count = 0
@@ -557,16 +558,18 @@ class NDProbe(nn.Module):
         if not measure:
             return
         nd = nd_score(grad, float64_mean=False)  # one pass over the gradient, as the released code
-        self.last_nd = nd
+        self.last_nd, self._last_nd_taken = nd, False
         self._nd_sum = nd if self._nd_sum is None else self._nd_sum + nd
         self._nd_count += 1
         if self.shift is not None and not self.steps_paused:
             self.shift.dual_step(nd)
 
     def take_last_nd(self) -> th.Tensor | None:
-        """The ND of the latest measured pass (``None`` if none since the last call), then forgotten."""
-        nd, self.last_nd = self.last_nd, None
-        return nd
+        """The ND of the latest measured pass, once (``None`` if no pass was measured since the last call)."""
+        if self._last_nd_taken:
+            return None
+        self._last_nd_taken = True
+        return self.last_nd
 
     def pop_mean_nd(self) -> th.Tensor | None:
         """Mean ND since the last call, a 0-d float32 tensor on the gradient's device (``None`` if no

@@ -23,13 +23,12 @@ from typing import NamedTuple
 
 import numpy as np
 import torch as th
-import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
 from sb3_alix.analysis.dataset import OfflineDataset, nstep_rewards, nstep_windows
-from sb3_alix.common.off_policy import bootstrapped_target
+from sb3_alix.common.off_policy import bootstrapped_target, summed_mse
 from sb3_alix.extractors import ARCHITECTURES, ALIXCnn, conv_output_hw
 from sb3_alix.td3_alix.policies import build_actor_critic, clipped_noisy_action
 
@@ -188,7 +187,13 @@ class OfflineAgent(nn.Module):
         self.encoder: ALIXCnn | None = None
         if spec.inputs == "pixels":
             space = spaces.Box(0, 255, obs_shape, np.uint8)
-            self.encoder = ALIXCnn(space, arch=ENCODER_ARCH, projection=False, regularizer=spec.regularizer)
+            self.encoder = ALIXCnn(
+                space,
+                arch=ENCODER_ARCH,
+                projection=False,
+                regularizer=spec.regularizer,
+                dual_step_in_backward=False,
+            )
             if pretrained_encoder is not None:
                 convs = [m for m in pretrained_encoder.convs if isinstance(m, nn.Conv2d)]
                 mine = [m for m in self.encoder.convs if isinstance(m, nn.Conv2d)]
@@ -241,14 +246,16 @@ class OfflineAgent(nn.Module):
 
     def td_loss(self, outputs: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
         """DrQ-v2's critic loss: the sum over the heads of the mean squared TD errors."""
-        return sum(F.mse_loss(q, target) for q in outputs)  # type: ignore[return-value]
+        return summed_mse(outputs, target)
 
     def evaluation_step(self, batch: Batch) -> th.Tensor:
         """One SGD step of policy evaluation, then the EMA of the target; returns the loss (detached)."""
         target = self.td_target(batch)
         loss = self.td_loss(self.outputs(self.encode(batch.observations), batch.actions), target)
         self.critic_optimizer.zero_grad(set_to_none=True)
-        loss.backward()  # an A-LIX encoder's NDProbe measures ND and steps S here
+        loss.backward()  # an A-LIX encoder's NDProbe measures ND here
+        if self.encoder is not None:
+            self.encoder.dual_step()  # eq. 3: one Adam step of S on that ND
         self.critic_optimizer.step()
         polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
         return loss.detach()

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from typing import Any, ClassVar
 
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import MaybeCallback, TrainFrequencyUnit
@@ -38,7 +39,7 @@ from sb3_alix.fast_path import PRECISIONS
 from sb3_alix.recipes import Recipe, recipe
 from sb3_alix.saving import AtomicSave
 
-__all__ = ["ALIXOffPolicyAlgorithm", "bootstrapped_target", "merge_options"]
+__all__ = ["ALIXOffPolicyAlgorithm", "bootstrapped_target", "merge_options", "summed_mse"]
 
 # replay buffer arguments SB3's ``_setup_model`` passes itself
 SB3_BUFFER_ARGUMENTS = frozenset({"buffer_size", "n_envs", "optimize_memory_usage"})
@@ -54,6 +55,16 @@ def bootstrapped_target(
     :param next_value: ``(B, 1)`` values of the next state, or ``(B, N)`` / ``(1, N)`` atoms (C51).
     """
     return rewards + (1 - dones) * discounts * next_value
+
+
+def summed_mse(q_heads: tuple[th.Tensor, ...] | list[th.Tensor], target: th.Tensor) -> th.Tensor:
+    """The sum over the Q heads of their mean squared TD errors: DrQ-v2's (and SB3 TD3's) critic loss;
+    SB3 SAC's is half of it."""
+    q1, *others = q_heads
+    loss = F.mse_loss(q1, target)
+    for q in others:
+        loss = loss + F.mse_loss(q, target)
+    return loss
 
 
 def merge_options(options: dict[str, Any] | None, given: dict[str, Any], path: str) -> dict[str, Any]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
@@ -21,7 +20,7 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_alix.arguments import AT_LEAST_1, POSITIVE
 from sb3_alix.buffers import ready_to_sample
 from sb3_alix.common.log_keys import record_updates
-from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target
+from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target, summed_mse
 from sb3_alix.layers import regularization
 from sb3_alix.recipes import Recipe
 from sb3_alix.schedules import parse_schedule
@@ -173,11 +172,7 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
     @staticmethod
     def td_loss(outputs: tuple[th.Tensor, ...], target: th.Tensor) -> th.Tensor:
         """DrQ-v2's critic loss: the sum over the heads of the mean squared TD errors."""
-        q1, *others = outputs
-        loss = F.mse_loss(q1, target)
-        for q in others:
-            loss = loss + F.mse_loss(q, target)
-        return loss
+        return summed_mse(outputs, target)
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         if not ready_to_sample(self.replay_buffer):
