@@ -61,9 +61,9 @@ def test_agent_s_moves_only_in_train(agent):
 
     before = dual_state(shift)
     probe = model.encoder.nd_probe
-    probe.take_last_nd()
+    assert probe.take_last_nd() is None  # train()'s dual step took the last update's ND
     backward_through(model.encoder, model.replay_buffer.sample(8).observations)
-    assert probe.last_nd is not None  # ND measured ...
+    assert probe.take_last_nd() is not None  # ND measured ...
     assert_unchanged(shift, before)  # ... and S and its Adam state untouched
 
 
