@@ -97,10 +97,13 @@ NOT_CHECKED = frozenset(
 def annotations_of(target: Callable, skip: frozenset[str] = NOT_CHECKED) -> dict[str, Any]:
     """``{argument: annotation}`` of ``target``'s signature (a class: its ``__init__``, and its bases'
     as far as it forwards ``**kwargs`` to them), string annotations evaluated in their module (one that
-    can't be, e.g. a name imported only for type checkers, is left unchecked); ``skip``: names left out."""
+    can't be, e.g. a name imported only for type checkers, is left unchecked); ``skip``: names left out,
+    with a class's ``withheld_arguments`` (a base's arguments it sets itself)."""
     hints: dict[str, Any] = {}
     for function in reversed(_forwarding_chain(target)):  # the most derived signature wins
         hints.update(_signature_hints(function, skip))
+    for name in getattr(target, "withheld_arguments", ()):
+        hints.pop(name, None)
     return hints
 
 
@@ -284,6 +287,7 @@ class CheckedArguments:
     argument_ranges: ClassVar[Mapping[str, Bounds]] = {}
     argument_choices: ClassVar[Mapping[str, tuple[str, ...]]] = {}
     argument_parsers: ClassVar[Mapping[str, Callable[[str], Any]]] = {}
+    withheld_arguments: ClassVar[frozenset[str]] = frozenset()  # a base's arguments the class sets itself
 
     @classmethod
     def _declared(cls, attribute: str) -> dict[str, Any]:
@@ -340,10 +344,12 @@ class CheckedArguments:
         none by default."""
 
     @staticmethod
-    def given(local_variables: Mapping[str, Any]) -> dict[str, Any]:
+    def given(local_variables: Mapping[str, Any], var_keyword: str | None = None) -> dict[str, Any]:
         """A constructor's own arguments from its ``locals()`` taken first thing (``self`` and the
-        ``super()`` cell dropped)."""
-        return {k: v for k, v in local_variables.items() if k not in ("self", "__class__")}
+        ``super()`` cell dropped; the entries of its ``**<var_keyword>`` merged in)."""
+        drop = ("self", "__class__", var_keyword)
+        given = {k: v for k, v in local_variables.items() if k not in drop}
+        return {**given, **(local_variables[var_keyword] if var_keyword else {})}
 
 
 def checks_arguments(

@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import MaybeCallback, TrainFrequencyUnit
 
@@ -79,8 +80,9 @@ def merge_options(options: dict[str, Any] | None, given: dict[str, Any], path: s
 
 
 class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
-    """Base of our agents. A subclass takes ``arguments = self.given(locals())`` first in its constructor,
-    checks them (``self.check_arguments(arguments)``), passes ``self.base_arguments(arguments)`` to
+    """Base of our agents. A subclass takes ``arguments = self.given(locals(), "options")`` first in its
+    constructor (its ``**options`` are the base's keyword options below), checks them
+    (``self.check_arguments(arguments)``), passes ``self.base_arguments(arguments)`` to
     ``super().__init__``, sets its own attributes and then calls ``_setup_model``.
 
     :param obs_frame_stack: frames per observation, each stored once by the replay buffer; default
@@ -89,7 +91,13 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
     :param regularizer: the encoder's regulariser (class default; :mod:`sb3_alix.extractors`).
     :param lix_in_target: encode the TD target's next observations with the regulariser active, as the
         released code does (``True``), or without it.
-    :param precision, channels_last: the encoder's fast path (:mod:`sb3_alix.fast_path`).
+    :param precision: ``"float32"`` (default) or ``"bf16"``: the encoder's conv stack under a bfloat16
+        autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
+    :param channels_last: the encoder convolves in channels-last memory format.
+    :param replay_buffer_class: default: :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer` (DQNALIX:
+        its prioritised variant), with the agent's ``n_steps``, ``gamma``, frame stack and the recipe's
+        ``tail_windows``, updated by ``replay_buffer_kwargs``.
+    :param stats_window_size, tensorboard_log, verbose, seed, device: SB3's.
     """
 
     default_regularizer: ClassVar[str]
@@ -140,18 +148,18 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         gradient_steps: int,
         n_steps: int,
         obs_frame_stack: int | None,
-        regularizer: str | None,
-        lix_in_target: bool,
-        precision: str,
-        channels_last: bool,
-        replay_buffer_class: Any,
-        replay_buffer_kwargs: dict[str, Any] | None,
         policy_kwargs: dict[str, Any] | None,
-        stats_window_size: int,
-        tensorboard_log: str | None,
-        verbose: int,
-        seed: int | None,
-        device: th.device | str,
+        regularizer: str | None = None,
+        lix_in_target: bool = True,
+        precision: str = "float32",
+        channels_last: bool = False,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
     ) -> None:
         policy_kwargs = dict(policy_kwargs or {})
         # the fast path only when asked, so a float32 run's kwargs are what they always were

@@ -14,7 +14,6 @@ import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import LinearSchedule
@@ -54,12 +53,10 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         exponent annealed linearly from ``per_beta0`` (0.4) to 1 over ``learn``'s budget.
     :param exploration_fraction, exploration_initial_eps, exploration_final_eps: epsilon-greedy schedule
         (over the fraction of ``learn``'s budget), used only when ``noisy=False``.
-    :param regularizer: the encoder's regulariser (class default: ``"alix"``, preset ``"atari"``).
-    :param lix_in_target: encode next observations (TD target) with the regulariser active, as the
-        released DMC code does (``True``) or without it (``False``).
-    :param precision: ``"float32"`` (default) or ``"bf16"``: the encoders' conv stacks under a bfloat16
-        autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
-    :param channels_last: the encoders convolve in channels-last memory format.
+    :param options: the agent base's keyword options (:class:`~sb3_alix.common.off_policy.ALIXOffPolicyAlgorithm`):
+        ``regularizer`` (class default ``"alix"``, preset ``"atari"``), ``lix_in_target``, ``precision``,
+        ``channels_last`` (both encoders), ``replay_buffer_class``, ``replay_buffer_kwargs``,
+        ``stats_window_size``, ``tensorboard_log``, ``verbose``, ``seed``, ``device``.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
@@ -68,6 +65,7 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
     action_space_type: ClassVar[type[spaces.Space]] = spaces.Discrete
     unsaved_attributes = ("q_net", "q_net_target", "encoder", "exploration_schedule")
     saved_optimizers = ("policy.optimizer",)
+    withheld_arguments = frozenset({"tau"})  # the target is copied (target_update_interval), no EMA
     argument_ranges = {
         "adam_eps": POSITIVE,
         "target_update_interval": AT_LEAST_1,
@@ -105,21 +103,11 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         exploration_fraction: float = 0.1,
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.01,
-        regularizer: str | None = None,
-        lix_in_target: bool = True,
-        precision: str = "float32",
-        channels_last: bool = False,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **options: Any,
     ) -> None:
-        arguments = self.given(locals())
+        arguments = self.given(locals(), "options")
         self.check_arguments(arguments)
         heads = {"dueling": dueling, "noisy": noisy, "distributional": distributional}
         policy_kwargs = merge_options(policy_kwargs, heads, "policy_kwargs")

@@ -12,7 +12,6 @@ from typing import Any, ClassVar
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update
@@ -48,15 +47,14 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
         which adds a VecFrameStack.)
     :param std_schedule: exploration std, e.g. ``"linear(1.0,0.1,500000)"`` (agent steps).
     :param std_clip: noise clip inside updates (0.3).
-    :param regularizer: the encoder's regulariser (class default; see :mod:`sb3_alix.extractors`).
-    :param lix_in_target: encode the TD target's ``next_obs`` with the regulariser active, as the
-        released code does (``True``, default), or without it (``False``).
     :param nd_log_every: without an adaptive ``S`` (``td3_lix``, ``drqv2``, ``td3_noaug``) ND is only
         logged: measure it on every ``nd_log_every``-th update (10; ``alix/nd`` is their mean).
         With ``S`` (``td3_alix``, ``drqv2_adaptive``) every update measures it to step ``S``.
-    :param precision: ``"float32"`` (default) or ``"bf16"``: the encoder's conv stack under a bfloat16
-        autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
-    :param channels_last: the encoder convolves in channels-last memory format.
+    :param options: the agent base's keyword options (:class:`~sb3_alix.common.off_policy.ALIXOffPolicyAlgorithm`):
+        ``regularizer`` (class default; :mod:`sb3_alix.extractors`), ``lix_in_target`` (encode the TD
+        target's ``next_obs`` with the regulariser active, as the released code does: ``True``),
+        ``precision``, ``channels_last``, ``replay_buffer_class``, ``replay_buffer_kwargs``,
+        ``stats_window_size``, ``tensorboard_log``, ``verbose``, ``seed``, ``device``.
 
     The preset's recipe (:mod:`sb3_alix.recipes`, ``policy_kwargs.encoder_kwargs.preset``) sets
     the critic's ``q_heads`` / ``q_head_init`` unless ``policy_kwargs`` does, and the replay buffer's
@@ -90,22 +88,12 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
         obs_frame_stack: int | None = None,
         std_schedule: str | float = "linear(1.0,0.1,500000)",
         std_clip: float = 0.3,
-        regularizer: str | None = None,
-        lix_in_target: bool = True,
         nd_log_every: int = 10,
-        precision: str = "float32",
-        channels_last: bool = False,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **options: Any,
     ) -> None:
-        arguments = self.given(locals())
+        arguments = self.given(locals(), "options")
         self.check_arguments(arguments)
         super().__init__(**self.base_arguments(arguments))
         self.std_schedule = std_schedule
