@@ -244,7 +244,15 @@ def test_paper_human_normalized_scores():
 
 
 @pytest.mark.parametrize(
-    "fast_path", [{}, dict(precision="bf16", channels_last=True)], ids=["float32", "bf16"]
+    "fast_path",
+    [
+        pytest.param({}, id="float32"),
+        pytest.param(
+            dict(precision="bf16", channels_last=True),
+            id="bf16",
+            marks=[pytest.mark.slow, pytest.mark.native_bf16],
+        ),
+    ],
 )
 def test_learns_the_fixture_task(fast_path):
     """pixel-reach-discrete, fixed goal, 4 stacked grayscale frames: uniform random actions score

@@ -209,7 +209,15 @@ def test_bad_configurations_fail_clearly():
 
 
 @pytest.mark.parametrize(
-    "fast_path", [{}, dict(precision="bf16", channels_last=True)], ids=["float32", "bf16"]
+    "fast_path",
+    [
+        pytest.param({}, id="float32"),
+        pytest.param(
+            dict(precision="bf16", channels_last=True),
+            id="bf16",
+            marks=[pytest.mark.slow, pytest.mark.native_bf16],
+        ),
+    ],
 )
 def test_td3_alix_learns_the_fixture_task(fast_path, one_torch_thread):
     """pixel-reach with the goal at the centre: uniform random actions score 12.9 +- 4.6 and the
