@@ -286,7 +286,8 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         if self.obs_frame_stack is None and stated is None:
             raise ValueError(
                 "obs_frame_stack = None: the env states no frame stack (no frame_stack or stack_size "
-                "attribute); pass obs_frame_stack, the frames stacked in each observation"
+                "attribute); pass obs_frame_stack, the frames stacked in each channel-first uint8 image "
+                f"observation (this env's: {self.observation_space})"
             )
         if self.obs_frame_stack is not None and stated is not None and self.obs_frame_stack != stated:
             raise ValueError(
