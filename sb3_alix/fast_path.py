@@ -29,14 +29,6 @@ _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _INT_MAX = 2**31 - 1  # mallopt takes a C int
 
 
-def check_fast_path(precision: str, channels_last: bool) -> None:
-    """One-line errors for a bad ``precision`` or ``channels_last``."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-    if not isinstance(channels_last, bool):
-        raise ValueError(f"channels_last must be True or False, got {channels_last!r}")
-
-
 def autocast(device: th.device, precision: str) -> contextlib.AbstractContextManager:
     """bfloat16 autocast on ``device`` for ``precision="bf16"``; a no-op block for ``"float32"``."""
     if precision == "float32":

@@ -10,6 +10,7 @@ names, so the callbacks measure them directly.
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import inspect
 import warnings
@@ -273,8 +274,9 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         """The agent's own defaults of its replay buffer's kwargs."""
         return {}
 
+    @abc.abstractmethod
     def _create_aliases(self) -> None:
-        raise NotImplementedError
+        """Name the policy's networks on the agent (``encoder`` and the agent's own)."""
 
     def _frame_stack(self) -> int:
         """The frames per observation: what the env states (``obs_frame_stack``, if given, must agree)."""
