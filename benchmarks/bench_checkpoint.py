@@ -5,7 +5,7 @@
 A ``TD3ALIX`` with the paper's networks on ``pixel-reach`` at DMC's shapes (9x84x84 observations: three
 84x84 RGB frames; 500-step episodes) and a replay of ``--capacity`` transitions, filled step by step
 with random frames (not by acting: only the checkpoint is timed). At each of ``--steps`` stored steps
-:func:`sb3_alix.checkpoints.save_checkpoint` writes a periodic checkpoint (keeping 2, as train.py); then,
+:func:`sb3_alix.runs.checkpoints.save_checkpoint` writes a periodic checkpoint (keeping 2, as train.py); then,
 ``--after`` steps after the last one, the checkpoint a SIGTERM takes. Each row: bytes the checkpoint
 wrote (its files that are not hard links to an earlier checkpoint's), of which frames, and seconds
 (wall clock, fsyncs included). The replay's capacity is allocated lazily and only the stored rows are
@@ -27,7 +27,7 @@ import psutil
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_alix import buffers
-from sb3_alix.checkpoints import save_checkpoint
+from sb3_alix.runs.checkpoints import save_checkpoint
 from sb3_alix.td3_alix import TD3ALIX
 
 EPISODE = 500  # DMC: 1000 env steps, action repeat 2

@@ -48,7 +48,7 @@ closed by marking its last stored transition truncated, so its targets bootstrap
 
 Saving: a pickle holds what the buffer holds, the slot rows and per-slot arrays up to :meth:`size` and the
 start ring's rows in use, rebuilt to the full capacity on load (a buffer pickled whole by an earlier
-version loads too). A checkpoint (:mod:`sb3_alix.checkpoints`) pickles it without its frames
+version loads too). A checkpoint (:mod:`sb3_alix.runs.checkpoints`) pickles it without its frames
 (:class:`SegmentedPickle`): they go to segment files (:class:`FrameSegment`), each of the frames added
 since the previous one (:meth:`write_segment`); a segment stays needed while a stored transition may read
 a frame in it (:meth:`live_segments`), and loading applies them oldest first, later ones overwriting

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import sb3_alix.envs  # noqa: F401  (env ids)
-from sb3_alix.buffers import FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.arguments import AT_LEAST_1, Bounds, CheckedArguments, allowed, checks_arguments
+from sb3_alix.buffers import FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.dqn_alix import DQNALIX
 from sb3_alix.envs.atari import make_atari100k
 from sb3_alix.envs.dmc import DMCPixelEnv

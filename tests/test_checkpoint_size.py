@@ -20,13 +20,13 @@ from sb3_alix.buffers import (
     PrioritizedFrameStackNStepReplayBuffer,
     SegmentedPickle,
 )
-from sb3_alix.checkpoints import (
+from sb3_alix.layout import list_checkpoints
+from sb3_alix.runs.checkpoints import (
     CheckpointError,
     ResumableCheckpointCallback,
     find_checkpoint,
     restore_checkpoint,
 )
-from sb3_alix.runs import list_checkpoints
 from sb3_alix.td3_alix import TD3ALIX
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py

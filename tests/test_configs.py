@@ -19,6 +19,7 @@ import torch as th
 import yaml
 from torch import nn
 
+from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.dqn_alix import NoisyLinear
 from sb3_alix.envs import make_env
 from sb3_alix.envs.atari import make_atari100k
@@ -31,8 +32,8 @@ from sb3_alix.envs.registration import (
 )
 from sb3_alix.extractors import ALIXCnn
 from sb3_alix.layers import ALIX, LIX, AdaptiveRandomShift, AdaptiveShift, RandomShift
+from sb3_alix.runs.zoo import CONFIG_DIR
 from sb3_alix.schedules import parse_schedule
-from sb3_alix.zoo import ALGORITHMS, CONFIG_DIR
 
 DMC_KEYS = ("td3_alix", "td3_lix", "drqv2", "drqv2_adaptive", "td3_noaug")
 ATARI_KEYS = ("dqn_alix", "der")

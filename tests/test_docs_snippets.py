@@ -179,7 +179,7 @@ def shell_command(line: str) -> str:
         tokens = tokens[:at] + _tiny_train_args(tokens[at:])
         if "--resume" in tokens and "--force" not in tokens:
             tokens = [*_killed_first(tokens), *tokens]
-    elif "sb3_alix.sweep" in text:
+    elif "sb3_alix.runs.sweep" in text:
         if "--" in tokens:
             at = tokens.index("--") + 1
             tokens = tokens[:at] + _tiny_train_args(tokens[at:])
@@ -351,7 +351,7 @@ def test_budget_rewrites():
         shell_command("python train.py --resume logs/a/x_1/checkpoints/step_0000300000")
         == "rm -f logs/a/x_1/x.zip && python train.py --resume logs/a/x_1/checkpoints/step_0000000016"
     )
-    for entry in ("python -m sb3_alix.train", "sb3-alix-train"):
+    for entry in ("python -m sb3_alix.runs.train", "sb3-alix-train"):
         assert shell_command(f"{entry} --algo td3_alix").startswith(f"{entry} --algo td3_alix -n 32 ")
     assert shell_command("make test  # the suite") == "make -n test"
     tiny = python_script(

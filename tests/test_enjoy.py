@@ -1,4 +1,4 @@
-"""Watching and recording trained agents (``python -m sb3_alix.enjoy`` / ``sb3_alix.record_video``) and the
+"""Watching and recording trained agents (``python -m sb3_alix.runs.enjoy`` / ``sb3_alix.runs.record_video``) and the
 DMC envs' logging and renderer lifetime."""
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import torch
 
 import sb3_alix  # noqa: F401  (env ids)
 from sb3_alix import enjoy, record_video
+from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.dqn_alix import DQNALIX
 from sb3_alix.envs.dmc import SETTOTALMASS_WARNING
-from sb3_alix.zoo import ALGORITHMS
 
 REPO = Path(__file__).resolve().parent.parent
 TINY = dict(
@@ -214,7 +214,7 @@ REPORTS_DM_CONTROL = (
 
 
 @pytest.mark.parametrize(
-    ("command", "algo"), [("sb3_alix.enjoy", "td3_noaug"), ("sb3_alix.record_video", "dqn_alix")]
+    ("command", "algo"), [("sb3_alix.runs.enjoy", "td3_noaug"), ("sb3_alix.runs.record_video", "dqn_alix")]
 )
 def test_zip_of_another_algorithm_stops_before_any_env(command, algo, tmp_path):
     """A td3_alix run copied under another key: one line naming --algo, the value and the zip's
@@ -243,7 +243,15 @@ def test_zip_of_another_algorithm_stops_before_any_env(command, algo, tmp_path):
 
 def test_command_line_error_is_one_line(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "sb3_alix.record_video", "--algo", "td3_alix", "--env", "dmc-cheetah-run"],
+        [
+            sys.executable,
+            "-m",
+            "sb3_alix.runs.record_video",
+            "--algo",
+            "td3_alix",
+            "--env",
+            "dmc-cheetah-run",
+        ],
         cwd=tmp_path,
         capture_output=True,
         text=True,
@@ -251,7 +259,7 @@ def test_command_line_error_is_one_line(tmp_path):
     )
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
-        "sb3_alix.record_video: error: no run of td3_alix on dmc-cheetah-run in rl-trained-agents/td3_alix "
+        "sb3_alix.runs.record_video: error: no run of td3_alix on dmc-cheetah-run in rl-trained-agents/td3_alix "
         "(-f/--folder: the log folder given to train.py; train one with: python train.py --algo td3_alix "
         "--env dmc-cheetah-run -f rl-trained-agents)"
     ]

@@ -20,7 +20,7 @@ from sb3_alix.evaluation.atari_scores import (
 )
 from sb3_alix.evaluation.reference_dmc import ALGORITHMS, PAPER_DMC_RESULTS
 from sb3_alix.evaluation.report import Run, main, write_report
-from sb3_alix.runs import MARKER
+from sb3_alix.layout import MARKER
 
 # tab:dmc_perf's printed "Average score" rows: suite -> checkpoint (frames) -> algorithm -> average
 PRINTED_DMC_AVERAGES = {

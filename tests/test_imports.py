@@ -1,7 +1,8 @@
 """The import graph of the sb3_alix modules (every ``import`` statement, also those inside functions)
 has no cycle, neither between modules nor between the subpackages / top-level modules of sb3_alix
-(``sb3_alix.evaluation`` importing ``sb3_alix.sweep`` while ``sb3_alix.sweep`` imports from
-``sb3_alix.evaluation`` is a cycle there)."""
+(``sb3_alix.evaluation`` importing ``sb3_alix.runs.sweep`` while ``sb3_alix.runs.sweep`` imports from
+``sb3_alix.evaluation`` is a cycle there). The run subsystem ``sb3_alix.runs`` sits on top: no other
+module imports from it, except the package root."""
 
 from __future__ import annotations
 
@@ -89,9 +90,28 @@ def test_sb3_alix_import_graph_has_no_cycle():
     for name, g in (("modules", graph), ("subpackages", packages)):
         print(f"sb3_alix import graph of {name}: {len(g)} nodes, {sum(map(len, g.values()))} edges")
     assert len(graph) > 30 and sum(map(len, graph.values())) > 50  # the graph was read
-    assert "sb3_alix.runs" in graph["sb3_alix.evaluation.report"]
-    assert (
-        "sb3_alix.runs" in packages["sb3_alix.sweep"] and "sb3_alix.evaluation" in packages["sb3_alix.sweep"]
-    )
+    assert "sb3_alix.layout" in graph["sb3_alix.evaluation.report"]  # edges across subpackages are read
     for g in (graph, packages):
         assert find_cycle(g) is None, f"import cycle: {' -> '.join(find_cycle(g))}"
+
+
+def test_only_the_package_root_imports_the_run_subsystem():
+    graph = import_graph()
+    importers = {
+        module
+        for module, targets in graph.items()
+        if not module.startswith("sb3_alix.runs") and any(t.startswith("sb3_alix.runs") for t in targets)
+    }
+    assert importers <= {"sb3_alix"}, f"modules outside sb3_alix.runs importing it: {sorted(importers)}"
+    assert any(t.startswith("sb3_alix.runs") for t in graph["sb3_alix.runs.train"])  # its own edges are read
+
+
+def test_the_package_uses_no_mock():
+    """The package integrates with rl-zoo3 through its seam (:mod:`sb3_alix.runs.zoo`), never by patching."""
+    hits = [
+        f"{path.relative_to(PACKAGE.parent)}:{number}"
+        for path in sorted(PACKAGE.rglob("*.py"))
+        for number, line in enumerate(path.read_text().splitlines(), 1)
+        if "mock" in line
+    ]
+    assert not hits, f"mock in the package: {hits}"

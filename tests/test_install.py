@@ -1,5 +1,5 @@
 """A non-editable install trains: the wheel holds the configs and the training module, and
-``python -m sb3_alix.train`` and ``sb3-alix-train`` run from an empty folder outside the checkout
+``python -m sb3_alix.runs.train`` and ``sb3-alix-train`` run from an empty folder outside the checkout
 (about 20 s in all on a 2-core CPU)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from test_docs_snippets import PARAMS_TINY, TRAIN_TINY
 
-from sb3_alix.zoo import ALGORITHMS
+from sb3_alix.algorithms import ALGORITHMS
 
 ROOT = Path(__file__).resolve().parent.parent
 # what building the wheel reads (the package with its configs, and what setup.cfg names)
@@ -52,7 +52,7 @@ def installed(tmp_path_factory) -> tuple[Path, dict[str, str]]:
 
 def test_the_wheel_holds_the_configs_and_is_the_one_imported(installed):
     venv, env = installed
-    code = "import sb3_alix, sb3_alix.zoo as z; print(sb3_alix.__file__); print(sorted(p.name for p in z.CONFIG_DIR.iterdir()))"
+    code = "import sb3_alix, sb3_alix.runs.zoo as z; print(sb3_alix.__file__); print(sorted(p.name for p in z.CONFIG_DIR.iterdir()))"
     out = _run([str(venv / "bin" / "python"), "-c", code], venv, env).stdout.splitlines()
     assert Path(out[0]).resolve().is_relative_to(venv.resolve()), out[0]
     assert out[1] == str(sorted(["dmc.yml", "atari100k.yml", *(f"{key}.yml" for key in ALGORITHMS)]))
@@ -68,7 +68,15 @@ def test_module_trains_from_an_empty_folder(installed, tmp_path):
     venv, env = installed
     budget = [item for pair in TRAIN_TINY.items() for item in pair]
     params = ["-params", *(f"{k}:{v}" for k, v in PARAMS_TINY.items()), "policy_kwargs:dict(hidden_dim=32)"]
-    cmd = [str(venv / "bin" / "python"), "-m", "sb3_alix.train", "--algo", "td3_alix", "--env", "pixel-reach"]
+    cmd = [
+        str(venv / "bin" / "python"),
+        "-m",
+        "sb3_alix.runs.train",
+        "--algo",
+        "td3_alix",
+        "--env",
+        "pixel-reach",
+    ]
     _run([*cmd, *budget, *params, "--seed", "0", "--no-progress"], tmp_path, env | {"MUJOCO_GL": "egl"})
     assert (tmp_path / "logs" / "td3_alix" / "pixel-reach_1" / "pixel-reach.zip").is_file()
     assert list((tmp_path / "logs" / "tensorboard" / "pixel-reach").rglob("events.out.tfevents*"))

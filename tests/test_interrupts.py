@@ -17,8 +17,8 @@ import pytest
 from equality import assert_equal
 from stable_baselines3.common.save_util import load_from_zip_file
 
-from sb3_alix.checkpoints import validate
-from sb3_alix.runs import checkpoint_step, list_checkpoints
+from sb3_alix.layout import checkpoint_step, list_checkpoints
+from sb3_alix.runs.checkpoints import validate
 
 ROOT = Path(__file__).resolve().parent.parent
 TOTAL = 240

@@ -19,8 +19,10 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_zip_file
 
-from sb3_alix import run_state
-from sb3_alix.checkpoints import (
+from sb3_alix.dqn_alix import DQNALIX
+from sb3_alix.layout import checkpoint_step, list_checkpoints
+from sb3_alix.runs import run_state
+from sb3_alix.runs.checkpoints import (
     CheckpointError,
     ResumableCheckpointCallback,
     find_checkpoint,
@@ -28,8 +30,6 @@ from sb3_alix.checkpoints import (
     save_checkpoint,
     validate,
 )
-from sb3_alix.dqn_alix import DQNALIX
-from sb3_alix.runs import checkpoint_step, list_checkpoints
 from sb3_alix.td3_alix import TD3ALIX
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -127,7 +127,7 @@ def test_env_snapshot_continues_the_same_episodes(env_id, env_kwargs, steps):
 
 
 class UnknownWrapper(gym.Wrapper):
-    """A wrapper :mod:`sb3_alix.run_state` knows nothing about."""
+    """A wrapper :mod:`sb3_alix.runs.run_state` knows nothing about."""
 
 
 def test_env_without_snapshot_restarts_its_episode_truncated(tmp_path):

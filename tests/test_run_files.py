@@ -21,8 +21,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_alix.dqn_alix import DQNALIX
-from sb3_alix.experiment import ResumableExperimentManager
-from sb3_alix.runs import list_checkpoints
+from sb3_alix.layout import list_checkpoints
+from sb3_alix.runs.experiment import ResumableExperimentManager
 from sb3_alix.runs.options import parse, prepare
 from sb3_alix.td3_alix import TD3ALIX
 

@@ -243,7 +243,7 @@ def test_docs_discrete_example_runs_as_written(tmp_path: Path, monkeypatch) -> N
 def test_runs_launch_the_installed_module_or_a_stand_in_script(
     tmp_path: Path, fake_train: Path, capsys
 ) -> None:
-    assert sweep.train_command(None) == [sys.executable, "-m", "sb3_alix.train"]
+    assert sweep.train_command(None) == [sys.executable, "-m", "sb3_alix.runs.train"]
     assert sweep.train_command(fake_train) == [sys.executable, str(fake_train)]
     missing = tmp_path / "nope.py"
     argv = _sweep_args(tmp_path / "out", ["td3_alix"], "pixel-reach", [0])

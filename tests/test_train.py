@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
+from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.envs.registration import ATARI100K_TASKS, EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
 from sb3_alix.runs.validation import check_hyperparameters
-from sb3_alix.zoo import ALGORITHMS, config_for, default_config
+from sb3_alix.runs.zoo import config_for, default_config
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -13,11 +13,11 @@ import pytest
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.arguments import annotations_of, describe, matches
 from sb3_alix.envs.registration import FIXTURE_TASKS, action_space_type
 from sb3_alix.runs import options
 from sb3_alix.td3_alix import TD3ALIX
-from sb3_alix.zoo import ALGORITHMS
 
 ROOT = Path(__file__).resolve().parent.parent
 spec = importlib.util.spec_from_file_location("train_cli", ROOT / "train.py")
@@ -240,7 +240,7 @@ def test_demo_logs_every_episode():
 
 def test_sticky_training_gives_a_sticky_evaluation_env(tmp_path, monkeypatch):
     """The evaluation env rl-zoo3's manager builds for a sticky-action Atari run is sticky (it was not)."""
-    from sb3_alix.experiment import ResumableExperimentManager
+    from sb3_alix.runs.experiment import ResumableExperimentManager
 
     monkeypatch.chdir(tmp_path)
     argv = ["--algo", "dqn_alix", "--env", "atari100k-pong", "--env-kwargs", "repeat_action_probability:0.25"]

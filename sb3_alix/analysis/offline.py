@@ -48,8 +48,8 @@ from sb3_alix.analysis.dataset import (
 from sb3_alix.analysis.measurements import CriticProbe, fixed_batch_indices
 from sb3_alix.analysis.report import write_outputs
 from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, OPEN_UNIT, POSITIVE, UNIT, Bounds, matches
+from sb3_alix.commands import OneLineParser
 from sb3_alix.extractors import ALIXCnn
-from sb3_alix.runs.options import OneLineParser
 
 PROG = "python -m sb3_alix.analysis.offline"
 # the ranges of the numeric fields; OfflineConfig.__post_init__ adds the env's limits and the cross-checks

@@ -266,7 +266,7 @@ class DMCPixelEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.
     def snapshot(self) -> dict[str, Any] | None:
         """The episode in progress: a copy of the physics (model and data, so per-episode model changes such
         as target positions are kept), the dm_env step counter, the frame stack and the task's random
-        state (see :mod:`sb3_alix.run_state`). ``None`` for reach_duplo (a composer env)."""
+        state (see :mod:`sb3_alix.runs.run_state`). ``None`` for reach_duplo (a composer env)."""
         if not isinstance(self._env, control.Environment):
             return None
         return {

@@ -144,7 +144,7 @@ class PixelReachEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, n
         return self._observation(), reward, False, truncated, {"state": self._state()}
 
     def snapshot(self) -> dict[str, Any]:
-        """The episode in progress and the env's random state (see :mod:`sb3_alix.run_state`)."""
+        """The episode in progress and the env's random state (see :mod:`sb3_alix.runs.run_state`)."""
         return {
             "agent": self._agent.copy(),
             "goal": self._goal.copy(),

@@ -7,7 +7,7 @@ Usage::
 
 Runs are read from rl-zoo3's ``<log-folder>/<algo>/<env>_<N>/evaluations.npz`` (run id ``N``) or from
 a sweep's ``<log-folder>/<algo>/<env>/seed_<S>/<algo>/<env>_<N>/evaluations.npz`` (run id = seed ``S``,
-:mod:`sb3_alix.sweep`); ``EvalCallback`` writes ``timesteps`` in agent steps and ``results`` of shape
+:mod:`sb3_alix.runs.sweep`); ``EvalCallback`` writes ``timesteps`` in agent steps and ``results`` of shape
 ``(n_evals, n_episodes)``. Envs: ``dmc-*``, the fixtures, or ``atari100k-*`` games (not mixed with
 the others; normalisation: :mod:`sb3_alix.evaluation.score_ranges`). Checkpoints are in environment
 frames = agent steps x action repeat. A run's value at a checkpoint is the mean return of its last
@@ -31,7 +31,9 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sb3_alix.algorithms import check_algo
 from sb3_alix.arguments import AT_LEAST_1, POSITIVE, Bounds
+from sb3_alix.commands import SEED_BOUNDS, OneLineParser
 from sb3_alix.envs.atari import ACTION_REPEAT as ATARI_ACTION_REPEAT
 from sb3_alix.envs.registration import EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS, check_env_id
 from sb3_alix.evaluation import aggregates, score_ranges
@@ -50,9 +52,7 @@ from sb3_alix.evaluation.reference_dmc import (
     PAPER_WILCOXON_P_VALUES,
 )
 from sb3_alix.evaluation.score_ranges import FIXTURE_REFERENCES, REFERENCE_POLICIES, is_atari, is_fixture
-from sb3_alix.runs import EVALUATIONS, MARKER, run_number, seed_folders, zoo_run_dirs
-from sb3_alix.runs.options import SEED_BOUNDS, OneLineParser
-from sb3_alix.runs.validation import check_algo
+from sb3_alix.layout import EVALUATIONS, MARKER, run_number, seed_folders, zoo_run_dirs
 
 matplotlib.use("Agg")
 

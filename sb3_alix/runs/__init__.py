@@ -1,47 +1,18 @@
-"""Training runs: their folder layout, the checks of train.py's inputs, and interrupt handling.
+"""The run subsystem: everything that turns a command line into training runs and their files.
 
-* :mod:`sb3_alix.runs.layout`: the only module that knows run folders, checkpoint folders,
-  ``train_args.json``, sweep seed folders and completion markers (re-exported here);
-* :mod:`sb3_alix.runs.options`: train.py's command line, parsed once into real Python values;
-* :mod:`sb3_alix.runs.validation`: every hyperparameter and option checked (type, range,
-  cross-checks) before any env or model is built;
-* :mod:`sb3_alix.runs.interrupts`: SIGINT / SIGTERM turned into a checkpoint and a clean exit.
+* :mod:`~sb3_alix.runs.train`: the training command (``python -m sb3_alix.runs.train``,
+  ``sb3-alix-train``; root ``train.py`` in a checkout);
+* :mod:`~sb3_alix.runs.options`: the training command's own options (rl-zoo3 parses the rest);
+* :mod:`~sb3_alix.runs.zoo`: the one seam into rl-zoo3 (our algorithms and manager, the options we
+  rely on), shared by train, enjoy and record_video;
+* :mod:`~sb3_alix.runs.experiment`: our ``ExperimentManager`` subclass (checks, run folders,
+  checkpoints, resume);
+* :mod:`~sb3_alix.runs.validation`: the checks of a run's inputs that only the command line knows;
+* :mod:`~sb3_alix.runs.checkpoints`, :mod:`~sb3_alix.runs.run_state`: resumable checkpoints;
+* :mod:`~sb3_alix.runs.interrupts`: SIGINT / SIGTERM turned into a checkpoint and a clean exit;
+* :mod:`~sb3_alix.runs.sweep`: algorithm x env x seed sweeps on Ray;
+* :mod:`~sb3_alix.runs.enjoy`, :mod:`~sb3_alix.runs.record_video`: watch or record a trained agent.
 
-Importing this package loads only the layout; the other modules are imported where they are used.
+Nothing else in the package imports from here; the folder layout the runs write (and the report
+reads) is :mod:`sb3_alix.layout`.
 """
-
-from sb3_alix.runs.layout import (
-    CHECKPOINTS_DIR,
-    EVALUATIONS,
-    MARKER,
-    TRAIN_ARGS,
-    checkpoint_step,
-    checkpoints_folder,
-    checkpoints_of,
-    final_model,
-    list_checkpoints,
-    run_folder,
-    run_folder_of,
-    run_number,
-    seed_folder,
-    seed_folders,
-    zoo_run_dirs,
-)
-
-__all__ = [
-    "CHECKPOINTS_DIR",
-    "EVALUATIONS",
-    "MARKER",
-    "TRAIN_ARGS",
-    "checkpoint_step",
-    "checkpoints_folder",
-    "checkpoints_of",
-    "final_model",
-    "list_checkpoints",
-    "run_folder",
-    "run_folder_of",
-    "run_number",
-    "seed_folder",
-    "seed_folders",
-    "zoo_run_dirs",
-]

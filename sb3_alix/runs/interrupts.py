@@ -1,7 +1,7 @@
 """SIGINT (Ctrl-C) and SIGTERM (what ``timeout``, Slurm and Kubernetes send) during a train.py run.
 
 While the model learns, the first signal is only recorded: the run's
-:class:`~sb3_alix.checkpoints.ResumableCheckpointCallback` writes a checkpoint at the start of the next
+:class:`~sb3_alix.runs.checkpoints.ResumableCheckpointCallback` writes a checkpoint at the start of the next
 rollout (the point its periodic checkpoints are taken at, so ``--resume`` continues exactly there,
 bitwise on CPU) and stops the run by raising :class:`TrainingInterrupted`. The final-model path is
 left untouched, and train.py exits with ``128 + signal number`` (130 for SIGINT, 143 for SIGTERM)

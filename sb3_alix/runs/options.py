@@ -19,18 +19,19 @@ from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_alix import layout
+from sb3_alix.algorithms import ALGORITHMS, check_algo
 from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, Bounds
+from sb3_alix.commands import SEED_BOUNDS, OneLineParser
 from sb3_alix.envs.atari import EVAL_KWARGS
 from sb3_alix.envs.registration import ATARI100K_TASKS, DMC_TASKS, check_env_id
-from sb3_alix.runs import layout
 from sb3_alix.runs.validation import (
     check_action_space,
-    check_algo,
     check_env_kwargs,
     check_hyperparameters,
     check_replay_memory,
 )
-from sb3_alix.zoo import ALGORITHMS, config_for, default_config, read_config
+from sb3_alix.runs.zoo import config_for, default_config, read_config
 
 # the paper's evaluation protocol (every 5000 agent steps = 10k frames, 10 episodes)
 EVAL_FREQ, EVAL_EPISODES = 5000, 10
@@ -45,16 +46,8 @@ DEMO_OVERRIDES: dict[str, Any] = {
 DEMO_DMC_ENV_KWARGS = {"fast_render": True}
 DEMO_EVAL_FREQ, DEMO_EVAL_EPISODES = 1000, 2
 DEMO_LOG_INTERVAL = 1  # log (alix/S, train/*, rollout/*) every episode, so S can be watched
-SEED_BOUNDS = Bounds(0, 2**32 - 1)
 # options --resume accepts beside itself (the run's own arguments are reused)
 RESUME_OPTIONS = ("--resume-fallback", "--force", "--no-progress")
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are a one-line ``ValueError`` instead of usage text and exit 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise ValueError(message)
 
 
 def _int_in(bounds: Bounds) -> Callable[[str], int]:

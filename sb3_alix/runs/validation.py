@@ -6,7 +6,7 @@ is allowed. The hyperparameters are checked by the algorithm class itself
 encoder and the replay buffer: the checks a Python user gets); here only what is the command line's:
 
 * the algorithm key, and whether the env's action space fits the algorithm;
-* rl-zoo3's own keys (:data:`sb3_alix.zoo.ZOO_KEYS`) and the string forms rl-zoo3 reads: strings it
+* rl-zoo3's own keys (:data:`sb3_alix.runs.zoo.ZOO_KEYS`) and the string forms rl-zoo3 reads: strings it
   evaluates (``policy_kwargs: "dict(hidden_dim=256)"``), ``lin_<x>`` schedules, YAML lists for
   ``train_freq``, class paths for ``policy``;
 * ``learning_starts`` < the run's total steps (``-n`` / ``n_timesteps``), and a replay buffer whose
@@ -25,6 +25,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.arguments import (
     AT_LEAST_1,
     Bounds,
@@ -34,22 +35,13 @@ from sb3_alix.arguments import (
     matches,
 )
 from sb3_alix.envs.registration import action_space_type, frame_shape
-from sb3_alix.zoo import ALGORITHMS, ZOO_EVALUATED, ZOO_KEYS
+from sb3_alix.runs.zoo import ZOO_EVALUATED, ZOO_KEYS
 
 # bounds of rl-zoo3's own keys (no constructor of ours takes them)
 ZOO_RANGES: dict[str, Bounds] = {"n_timesteps": AT_LEAST_1, "n_envs": AT_LEAST_1, "frame_stack": AT_LEAST_1}
 # gym.make's own keyword arguments, accepted beside the env constructor's, and their bounds
 GYM_MAKE_KWARGS = {"max_episode_steps": int | None, "disable_env_checker": bool | None}
 GYM_MAKE_RANGES = {"max_episode_steps": AT_LEAST_1}
-
-
-def check_algo(algo: str) -> type[BaseAlgorithm]:
-    """The class of algorithm key ``algo``; an unknown key names the closest ones."""
-    if algo in ALGORITHMS:
-        return ALGORITHMS[algo]
-    close = difflib.get_close_matches(algo, ALGORITHMS, n=3)
-    hint = f" Did you mean {', '.join(close)}?" if close else ""
-    raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGORITHMS)}.{hint}")
 
 
 def check_action_space(algo_cls: type[BaseAlgorithm], env_id: str) -> None:
@@ -132,7 +124,7 @@ def check_hyperparameters(
 ) -> dict[str, Any]:
     """Check every hyperparameter of a run of ``algo_cls`` (by ``algo_cls.check_arguments``, rl-zoo3's
     keys and string forms here) and return them with the strings rl-zoo3 evaluates
-    (:data:`~sb3_alix.zoo.ZOO_EVALUATED`) evaluated and ``train_freq`` lists as tuples. ``total_steps``:
+    (:data:`~sb3_alix.runs.zoo.ZOO_EVALUATED`) evaluated and ``train_freq`` lists as tuples. ``total_steps``:
     the run's budget (-n), if not ``hyperparams["n_timesteps"]``; ``sources``: where each key was set."""
     where = {key: f" ({source})" for key, source in (sources or {}).items() if source}
     annotations = annotations_of(algo_cls)

@@ -8,22 +8,12 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_alix.dqn_alix import DER, DQNALIX
-from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug
+from sb3_alix.algorithms import ALGORITHMS
+from sb3_alix.dqn_alix import DQNALIX
 
-ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
-    "td3_alix": TD3ALIX,
-    "td3_lix": TD3LIX,
-    "drqv2": DrQV2,
-    "drqv2_adaptive": DrQV2Adaptive,
-    "td3_noaug": TD3NoAug,
-    "dqn_alix": DQNALIX,
-    "der": DER,
-}
 # the per-key configs, package data (the checkout's root zoo_configs/ links here)
-CONFIG_DIR = Path(__file__).resolve().parent / "zoo_configs"
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
 
 # keys rl-zoo3's ExperimentManager consumes itself before building the model, with the types it reads
 # (wrappers and callbacks: a class path, or a list / dict of them with their kwargs). Its action noise

@@ -6,12 +6,12 @@ A train.py run (rl-zoo3's layout)::
         <env>.zip                         the final model (written only when the run finishes)
         evaluations.npz                   EvalCallback's history
         train_args.json                   train.py's arguments, for ``--resume``
-        checkpoints/step_<10 digits>/     resumable checkpoints (sb3_alix.checkpoints)
+        checkpoints/step_<10 digits>/     resumable checkpoints (sb3_alix.runs.checkpoints)
         <env>/config.yml, args.yml, ...   rl-zoo3's record of the hyperparameters
     <tensorboard root>/<env>/<ALGO>_<k>/  the run's TensorBoard events (root: ``<log folder>/tensorboard``;
                                           a resumed copy of the run folder writes ``<run>/tensorboard/``)
 
-A sweep (``python -m sb3_alix.sweep``) gives every run its own log folder::
+A sweep (``python -m sb3_alix.runs.sweep``) gives every run its own log folder::
 
     <out>/<algo>/<env>/seed_<S>/          the run's train.py log folder (``-f``)
         sweep_complete.json               completion marker

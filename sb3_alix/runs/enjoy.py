@@ -1,6 +1,6 @@
 """Watch a trained agent: rl-zoo3's ``enjoy`` for this package's algorithm keys and env ids.
 
-    python -m sb3_alix.enjoy --algo td3_alix --env dmc-cheetah-run -f logs [--exp-id N] [-n STEPS]
+    python -m sb3_alix.runs.enjoy --algo td3_alix --env dmc-cheetah-run -f logs [--exp-id N] [-n STEPS]
         [--load-best | --load-checkpoint STEPS | --load-last-checkpoint] [--no-render] [--stochastic] ...
 
 Every option of ``python -m rl_zoo3.enjoy`` works (``--help`` lists them); this runs rl-zoo3's own
@@ -22,7 +22,7 @@ script, with these differences:
 
 ``--load-checkpoint N`` loads rl-zoo3's ``rl_model_N_steps.zip`` (written with ``--save-freq``).
 On a machine with no display pass ``--no-render`` (episode rewards are still printed), or record a
-video with ``python -m sb3_alix.record_video`` (same arguments).
+video with ``python -m sb3_alix.runs.record_video`` (same arguments).
 """
 
 from __future__ import annotations
@@ -41,9 +41,10 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.save_util import json_to_data
 
 import sb3_alix  # noqa: F401  (MUJOCO_GL default, env ids)
+from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.envs.atari import EVAL_KWARGS
 from sb3_alix.envs.registration import ATARI100K_TASKS, check_env_id
-from sb3_alix.zoo import ALGORITHMS, register_with_rl_zoo
+from sb3_alix.runs.zoo import register_with_rl_zoo
 
 
 class InputError(Exception):
@@ -192,9 +193,9 @@ def main(argv: list[str] | None = None) -> None:
     if wants_window and not has_display():
         raise InputError(
             "no display to show the agent on (DISPLAY is unset): pass --no-render, or record a video with "
-            "python -m sb3_alix.record_video and the same arguments"
+            "python -m sb3_alix.runs.record_video and the same arguments"
         )
-    run_zoo_script("rl_zoo3.enjoy", argv, "sb3_alix.enjoy")
+    run_zoo_script("rl_zoo3.enjoy", argv, "sb3_alix.runs.enjoy")
 
 
 def command_line(main: Callable[[], None], prog: str) -> None:
@@ -208,4 +209,4 @@ def command_line(main: Callable[[], None], prog: str) -> None:
 
 
 if __name__ == "__main__":
-    command_line(main, "sb3_alix.enjoy")
+    command_line(main, "sb3_alix.runs.enjoy")

@@ -1,5 +1,5 @@
 """rl-zoo3's training steps for a checked train.py run (:class:`~sb3_alix.runs.options.RunPlan`), with
-resumable checkpoints (:mod:`sb3_alix.checkpoints`) and interrupt handling (:mod:`sb3_alix.runs.interrupts`).
+resumable checkpoints (:mod:`sb3_alix.runs.checkpoints`) and interrupt handling (:mod:`sb3_alix.runs.interrupts`).
 
 :func:`run` does what ``rl_zoo3.train.train()`` does after parsing (seed, threads, W&B, the
 ExperimentManager's ``setup_experiment`` / ``learn`` / ``save_trained_model``, or the Optuna search),
@@ -29,13 +29,13 @@ from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
 
-from sb3_alix.checkpoints import ResumableCheckpointCallback, restore_checkpoint
+from sb3_alix import layout
 from sb3_alix.fast_path import retain_freed_memory
-from sb3_alix.runs import layout
+from sb3_alix.runs.checkpoints import ResumableCheckpointCallback, restore_checkpoint
 from sb3_alix.runs.interrupts import Interrupts
 from sb3_alix.runs.options import RunPlan
 from sb3_alix.runs.validation import check_hyperparameters
-from sb3_alix.zoo import register_with_rl_zoo
+from sb3_alix.runs.zoo import register_with_rl_zoo
 
 
 class ResumableExperimentManager(ExperimentManager):
@@ -45,7 +45,7 @@ class ResumableExperimentManager(ExperimentManager):
     :param keep_checkpoints: how many of the newest checkpoints to keep.
     :param train_argv: the train.py arguments, saved for ``--resume``.
     :param resume_from: a checkpoint folder to continue from (its run folder is reused), already
-        checked by :func:`~sb3_alix.checkpoints.find_checkpoint`.
+        checked by :func:`~sb3_alix.runs.checkpoints.find_checkpoint`.
     :param interrupts: the process's SIGINT / SIGTERM handlers (a checkpoint is written at a signal).
     """
 

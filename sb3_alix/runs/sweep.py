@@ -1,12 +1,12 @@
-"""Algorithm x env x seed sweeps of ``train.py`` (``python -m sb3_alix.train``) on Ray, on this machine or
+"""Algorithm x env x seed sweeps of ``train.py`` (``python -m sb3_alix.runs.train``) on Ray, on this machine or
 on a cluster.
 
-    python -m sb3_alix.sweep --algos td3_alix td3_noaug --envs pixel-reach --seeds 0 1 --out logs/sweep \\
+    python -m sb3_alix.runs.sweep --algos td3_alix td3_noaug --envs pixel-reach --seeds 0 1 --out logs/sweep \\
         [--address auto | ray://HEAD:10001] [--cpus-per-run 1 --gpus-per-run 0.25] [--max-retries 2] \\
         [-- extra train.py arguments, e.g. -n 5000 -params batch_size:64]
 
 Every run's train.py arguments are checked before Ray starts (as train.py checks them). Each run is
-one ``python -m sb3_alix.train`` subprocess inside a Ray task that holds ``--cpus-per-run`` CPUs and
+one ``python -m sb3_alix.runs.train`` subprocess inside a Ray task that holds ``--cpus-per-run`` CPUs and
 ``--gpus-per-run`` GPUs, with its own train.py log folder (``-f``)::
 
     <out>/<algo>/<env>/seed_<S>/
@@ -41,15 +41,15 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_alix.checkpoints import CheckpointError, find_checkpoint
+from sb3_alix import layout
+from sb3_alix.algorithms import check_algo
 from sb3_alix.envs import check_env_id
-from sb3_alix.runs import layout
-from sb3_alix.runs.layout import MARKER
+from sb3_alix.layout import MARKER
+from sb3_alix.runs.checkpoints import CheckpointError, find_checkpoint
 from sb3_alix.runs.options import parse, prepare
-from sb3_alix.runs.validation import check_algo
 
 # what every run executes (with the worker's Python): the installed package's module, no file path
-TRAIN_MODULE = "sb3_alix.train"
+TRAIN_MODULE = "sb3_alix.runs.train"
 # set by the sweep for every run; -uuid would change rl-zoo3's run folder name
 RESERVED_ARGS = ("--algo", "--env", "--seed", "-f", "--log-folder", "-uuid", "--uuid")
 RAY_MISSING = (
@@ -201,7 +201,7 @@ def _parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
         split = argv.index("--")
         argv, train_args = argv[:split], argv[split + 1 :]
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_alix.sweep",
+        prog="python -m sb3_alix.runs.sweep",
         description=__doc__.splitlines()[0],
         epilog="arguments after -- go to every train.py run",
     )

@@ -1,10 +1,10 @@
 """Train the A-LIX agents and baselines with rl-zoo3's training loop.
 
-    python -m sb3_alix.train --algo td3_alix --env dmc-cheetah-run [rl-zoo3 train options]
+    python -m sb3_alix.runs.train --algo td3_alix --env dmc-cheetah-run [rl-zoo3 train options]
 
 The same from an installed package in any folder, or as ``sb3-alix-train`` (console script), or as
 ``python train.py`` in a checkout (a shim calling :func:`main`). Our algorithm keys and env ids are
-registered, the config defaults to the package's ``zoo_configs/<algo>.yml`` (:data:`sb3_alix.zoo.CONFIG_DIR`),
+registered, the config defaults to the package's ``zoo_configs/<algo>.yml`` (:data:`sb3_alix.runs.zoo.CONFIG_DIR`),
 TensorBoard logs default to ``<log folder>/tensorboard``, evaluation to the paper's protocol (every
 5000 agent steps = 10k frames, 10 episodes) and the progress bar is on. rl-zoo3's options work as in
 its ``train``: ``-params key:value`` overrides, ``--seed``, ``--save-freq``, ``-optimize`` (Optuna), ...
@@ -32,13 +32,13 @@ import os
 import sys
 from pathlib import Path
 
-from sb3_alix.checkpoints import CheckpointError, find_checkpoint
-from sb3_alix.experiment import ResumableExperimentManager, run
-from sb3_alix.runs import layout
+from sb3_alix import layout
+from sb3_alix.runs.checkpoints import CheckpointError, find_checkpoint
+from sb3_alix.runs.experiment import ResumableExperimentManager, run
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 from sb3_alix.runs.options import RunPlan, parse, prepare
 
-COMMAND = "python -m sb3_alix.train"
+COMMAND = "python -m sb3_alix.runs.train"
 
 
 def resolve(argv: list[str]) -> tuple[RunPlan, list[str], Path | None]:

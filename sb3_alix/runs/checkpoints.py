@@ -1,7 +1,7 @@
 """Resumable checkpoints: everything a run needs to continue as if it had never stopped.
 
 A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` (paths:
-:mod:`sb3_alix.runs.layout`) holding
+:mod:`sb3_alix.layout`) holding
 
 * ``model.zip``: SB3's save: the policy (with A-LIX's S and its Adam moments, which are buffers), every
   optimizer, and the algorithm's attributes (step and update counters, the schedules' progress, the
@@ -12,7 +12,7 @@ A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` (p
   checkpoint writes one of the frames added since the previous checkpoint and hard-links the previous
   segments that still hold stored frames (a segment's disk space goes with the last checkpoint linking it);
 * ``run_state.pkl``: global RNG states, env episodes in progress, callback counters and evaluation
-  history (:mod:`sb3_alix.run_state`);
+  history (:mod:`sb3_alix.runs.run_state`);
 * ``manifest.json``, written last: the step and each file's size and SHA-256.
 
 It is written to a hidden sibling folder and renamed into place, so a crash leaves either the whole
@@ -35,9 +35,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.utils import check_for_correct_spaces
 
-from sb3_alix import run_state
+from sb3_alix import layout
 from sb3_alix.buffers import FrameSegment, FrameStackNStepReplayBuffer, SegmentedPickle, segments_in
-from sb3_alix.runs import layout
+from sb3_alix.runs import run_state
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 from sb3_alix.saving import fsync
 

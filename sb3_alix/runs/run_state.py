@@ -4,7 +4,7 @@ A run resumed from a checkpoint continues exactly as the uninterrupted run would
 is restored: the global RNG streams (``random``, NumPy, torch), the episodes in progress in the training
 and evaluation envs, the counters and histories of the callbacks (evaluation schedule, ``evaluations``
 lists, Monitor episode records). The model's own counters, schedule position and action-space RNG
-travel in its ``.zip`` (see :mod:`sb3_alix.checkpoints`).
+travel in its ``.zip`` (see :mod:`sb3_alix.runs.checkpoints`).
 
 Envs: a gymnasium env takes part when its innermost env implements ``snapshot() -> dict`` and
 ``restore(dict)`` (our ``dmc-*`` suite and fixture envs; ``snapshot()`` may return ``None``) or is in

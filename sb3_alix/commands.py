@@ -1,0 +1,190 @@
+"""The style every sb3-alix command shares: options declared once, one-line errors, ``--help`` with defaults.
+
+A command's options are a dataclass whose fields are :func:`option` s: the field's type and default are
+the option's, its metadata the help text, bounds or choices, and flags where they differ from
+``--field-name``. :func:`parser_for` builds the argparse parser from the dataclass (``--help`` shows
+every default), :func:`parse_options` parses a command line into it, checking each value
+(:func:`sb3_alix.arguments.check_value`) before the dataclass's own ``__post_init__`` runs, and
+:func:`run_command` runs a command's ``main``: a bad input ends it with the one line
+``<prog>: error: <message>`` and exit status 2.
+
+Field types: ``bool`` (a flag; ``--x/--no-x`` when it defaults to True), ``int``, ``float``, ``str``,
+``Path``, ``X | None`` (default None) and ``tuple[X, ...]`` (one or more values).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import types
+import typing
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from sb3_alix.arguments import Bounds, check_value
+
+Options = TypeVar("Options")
+SEED_BOUNDS = Bounds(0, 2**32 - 1)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are a one-line ``ValueError`` instead of usage text and exit 2."""
+
+    def error(self, message: str) -> typing.NoReturn:  # type: ignore[override]
+        raise ValueError(message)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptionSpec:
+    """How a dataclass field appears on the command line (see :func:`option`)."""
+
+    help: str
+    flags: tuple[str, ...] = ()
+    bounds: Bounds | None = None
+    choices: tuple[str, ...] | None = None
+    metavar: str | None = None
+    convert: Callable[[str], Any] | None = None
+
+
+def option(
+    default: Any = dataclasses.MISSING,
+    *,
+    help: str,  # noqa: A002 (argparse's name)
+    flags: Sequence[str] = (),
+    bounds: Bounds | None = None,
+    choices: Sequence[str] | None = None,
+    metavar: str | None = None,
+    convert: Callable[[str], Any] | None = None,
+) -> Any:
+    """A dataclass field that is a command-line option. No ``default``: the option is required.
+    ``flags``: its spellings (default ``--field-name``); ``bounds`` / ``choices``: the numbers or strings
+    allowed (checked for each value); ``convert``: text -> value where the type's own constructor does not
+    read the text (e.g. frames written ``1e5``)."""
+    spec = OptionSpec(
+        help, tuple(flags), bounds, None if choices is None else tuple(choices), metavar, convert
+    )
+    return dataclasses.field(default=default, metadata={"option": spec})
+
+
+def _element_type(annotation: Any) -> tuple[Any, bool]:
+    """(the type of one value, whether the option takes several) of a field annotation."""
+    args = [arg for arg in typing.get_args(annotation) if arg is not type(None)]
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType) and len(args) == 1:
+        annotation = args[0]
+    if typing.get_origin(annotation) is tuple:
+        return typing.get_args(annotation)[0], True
+    return annotation, False
+
+
+def _reader(kind: Any, spec: OptionSpec) -> Callable[[str], Any]:
+    if spec.convert is not None:
+        return spec.convert
+    if kind in (int, float):
+
+        def read(text: str) -> Any:
+            try:
+                return kind(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(
+                    f"{text!r} is not {'an int' if kind is int else 'a number'}"
+                ) from None
+
+        read.__name__ = kind.__name__
+        return read
+    return Path if kind is Path else str
+
+
+def flags_of(field: dataclasses.Field) -> tuple[str, ...]:
+    spec: OptionSpec = field.metadata["option"]
+    return spec.flags or (f"--{field.name.replace('_', '-')}",)
+
+
+def parser_for(
+    options: type, prog: str, description: str, epilog: str | None = None, add_help: bool = True
+) -> OneLineParser:
+    """The argparse parser of the options dataclass ``options``, defaults shown in ``--help``."""
+    parser = OneLineParser(
+        prog=prog,
+        description=description,
+        epilog=epilog,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        add_help=add_help,
+        allow_abbrev=False,
+    )
+    hints = typing.get_type_hints(options)
+    for field in dataclasses.fields(options):
+        spec: OptionSpec | None = field.metadata.get("option")
+        if spec is None:
+            continue
+        kind, several = _element_type(hints[field.name])
+        kwargs: dict[str, Any] = {"dest": field.name, "help": spec.help}
+        if field.default is dataclasses.MISSING:
+            kwargs["required"] = True
+        else:
+            kwargs["default"] = field.default
+        if kind is bool and not several:
+            kwargs["action"] = argparse.BooleanOptionalAction if field.default is True else "store_true"
+        else:
+            kwargs["type"] = _reader(kind, spec)
+            kwargs["metavar"] = spec.metavar
+            if spec.choices is not None:
+                kwargs["choices"] = spec.choices
+            if several:
+                kwargs["nargs"] = "+"
+        parser.add_argument(*flags_of(field), **kwargs)
+    return parser
+
+
+def check_options(options: type, values: dict[str, Any]) -> None:
+    """Each value against its field's type, bounds and choices; one ``ValueError`` line naming the flag."""
+    hints = typing.get_type_hints(options)
+    for field in dataclasses.fields(options):
+        spec: OptionSpec | None = field.metadata.get("option")
+        if spec is None or field.name not in values or values[field.name] is None:
+            continue
+        kind, several = _element_type(hints[field.name])
+        if spec.convert is not None:
+            continue  # its converter read and checked the text
+        for value in values[field.name] if several else (values[field.name],):
+            check_value(flags_of(field)[-1], value, kind, spec.bounds, spec.choices)
+
+
+def parse_options(
+    options: type[Options],
+    argv: Sequence[str],
+    parser: argparse.ArgumentParser,
+    known: bool = False,
+) -> Options | tuple[Options, list[str]]:
+    """``argv`` parsed by ``parser`` (:func:`parser_for` of ``options``) into an ``options`` instance,
+    every value checked first; ``known``: also return the arguments that are not ``options``' own."""
+    if known:
+        namespace, rest = parser.parse_known_args(list(argv))
+    else:
+        namespace, rest = parser.parse_args(list(argv)), []
+    hints = typing.get_type_hints(options)
+    values = dict(vars(namespace))
+    for field in dataclasses.fields(options):
+        if field.name in values and _element_type(hints[field.name])[1] and values[field.name] is not None:
+            values[field.name] = tuple(values[field.name])
+    check_options(options, values)
+    instance = options(
+        **{
+            key: value
+            for key, value in values.items()
+            if key in {f.name for f in dataclasses.fields(options)}
+        }
+    )
+    return (instance, rest) if known else instance
+
+
+def run_command(prog: str, main: Callable[[list[str]], int | None], argv: Sequence[str] | None = None) -> int:
+    """Run ``main(argv)`` as the command ``prog``; a ``ValueError`` (a bad input) ends it with one line
+    ``<prog>: error: <message>`` on stderr and exit status 2. Returns the exit status."""
+    try:
+        status = main(list(sys.argv[1:] if argv is None else argv))
+    except ValueError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return 2
+    return status or 0
