@@ -9,7 +9,9 @@ every default), :func:`parse_options` parses a command line into it, checking ea
 ``<prog>: error: <message>`` and exit status 2.
 
 Field types: ``bool`` (a flag; ``--x/--no-x`` when it defaults to True), ``int``, ``float``, ``str``,
-``Path``, ``X | None`` (default None) and ``tuple[X, ...]`` (one or more values).
+``Path``, ``X | None`` (default None) and ``tuple[X, ...]`` (one or more values). A field without
+:func:`option` metadata is not an option (the command or the dataclass sets it). ``--help`` ends each
+option's help with ``(default: X)`` (a tuple's values space-separated) or ``(required)``.
 """
 
 from __future__ import annotations
@@ -59,9 +61,10 @@ def option(
     convert: Callable[[str], Any] | None = None,
 ) -> Any:
     """A dataclass field that is a command-line option. No ``default``: the option is required.
-    ``flags``: its spellings (default ``--field-name``); ``bounds`` / ``choices``: the numbers or strings
-    allowed (checked for each value); ``convert``: text -> value where the type's own constructor does not
-    read the text (e.g. frames written ``1e5``)."""
+    ``flags``: its spellings (default ``--field-name``; one name without a dash: a required positional
+    argument shown as that name); ``bounds`` / ``choices``: the numbers or strings allowed (checked for
+    each value); ``convert``: text -> value where the type's own constructor does not read the text (e.g.
+    frames written ``1e5``)."""
     spec = OptionSpec(
         help, tuple(flags), bounds, None if choices is None else tuple(choices), metavar, convert
     )
@@ -101,28 +104,45 @@ def flags_of(field: dataclasses.Field) -> tuple[str, ...]:
     return spec.flags or (f"--{field.name.replace('_', '-')}",)
 
 
-def parser_for(
-    options: type, prog: str, description: str, epilog: str | None = None, add_help: bool = True
-) -> OneLineParser:
-    """The argparse parser of the options dataclass ``options``, defaults shown in ``--help``."""
-    parser = OneLineParser(
-        prog=prog,
-        description=description,
-        epilog=epilog,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-        add_help=add_help,
-        allow_abbrev=False,
-    )
+def _positional(field: dataclasses.Field) -> bool:
+    return not flags_of(field)[0].startswith("-")
+
+
+def _shown(default: Any) -> str:
+    if isinstance(default, tuple | list):
+        return " ".join(map(str, default))
+    return str(default)
+
+
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """``--help`` with every option's default, ``(default: X)``, or ``(required)``."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "%(default)" in text:  # Python 3.10's BooleanOptionalAction adds it itself
+            return text
+        if not action.option_strings or action.default is argparse.SUPPRESS:
+            return text  # a positional (required) or --help
+        if action.required:
+            return f"{text} (required)"
+        return f"{text} (default: {_shown(action.default).replace('%', '%%')})"
+
+
+def add_options(
+    parser: argparse.ArgumentParser, options: type, title: str | None = None
+) -> argparse.ArgumentParser:
+    """Add the options of the dataclass ``options`` to ``parser`` (under the heading ``title`` if
+    given), e.g. a second dataclass to a command's own :func:`parser_for`; returns ``parser``."""
+    group = parser if title is None else parser.add_argument_group(title)
     hints = typing.get_type_hints(options)
     for field in dataclasses.fields(options):
         spec: OptionSpec | None = field.metadata.get("option")
         if spec is None:
             continue
         kind, several = _element_type(hints[field.name])
-        kwargs: dict[str, Any] = {"dest": field.name, "help": spec.help}
-        if field.default is dataclasses.MISSING:
-            kwargs["required"] = True
-        else:
+        kwargs: dict[str, Any] = {"help": spec.help.replace("%", "%%")}
+        required = field.default is dataclasses.MISSING
+        if not required:
             kwargs["default"] = field.default
         if kind is bool and not several:
             kwargs["action"] = argparse.BooleanOptionalAction if field.default is True else "store_true"
@@ -133,8 +153,26 @@ def parser_for(
                 kwargs["choices"] = spec.choices
             if several:
                 kwargs["nargs"] = "+"
-        parser.add_argument(*flags_of(field), **kwargs)
+        if _positional(field):  # argparse names a positional by its dest
+            group.add_argument(field.name, **kwargs | {"metavar": spec.metavar or flags_of(field)[0]})
+        else:
+            group.add_argument(*flags_of(field), dest=field.name, required=required, **kwargs)
     return parser
+
+
+def parser_for(
+    options: type, prog: str, description: str, epilog: str | None = None, add_help: bool = True
+) -> OneLineParser:
+    """The argparse parser of the options dataclass ``options``, defaults shown in ``--help``."""
+    parser = OneLineParser(
+        prog=prog,
+        description=description,
+        epilog=epilog,
+        formatter_class=DefaultsHelpFormatter,
+        add_help=add_help,
+        allow_abbrev=False,
+    )
+    return add_options(parser, options)
 
 
 def check_options(options: type, values: dict[str, Any]) -> None:
@@ -157,25 +195,20 @@ def parse_options(
     parser: argparse.ArgumentParser,
     known: bool = False,
 ) -> Options | tuple[Options, list[str]]:
-    """``argv`` parsed by ``parser`` (:func:`parser_for` of ``options``) into an ``options`` instance,
-    every value checked first; ``known``: also return the arguments that are not ``options``' own."""
+    """``argv`` parsed by ``parser`` (:func:`parser_for` of ``options``, or a parser ``options`` were
+    added to with :func:`add_options`) into an ``options`` instance, every value checked first;
+    ``known``: also return the arguments that ``parser`` does not know."""
     if known:
         namespace, rest = parser.parse_known_args(list(argv))
     else:
         namespace, rest = parser.parse_args(list(argv)), []
     hints = typing.get_type_hints(options)
-    values = dict(vars(namespace))
-    for field in dataclasses.fields(options):
-        if field.name in values and _element_type(hints[field.name])[1] and values[field.name] is not None:
-            values[field.name] = tuple(values[field.name])
+    values = {f.name: vars(namespace)[f.name] for f in dataclasses.fields(options) if f.name in namespace}
+    for name, value in values.items():
+        if _element_type(hints[name])[1] and isinstance(value, list):
+            values[name] = tuple(value)
     check_options(options, values)
-    instance = options(
-        **{
-            key: value
-            for key, value in values.items()
-            if key in {f.name for f in dataclasses.fields(options)}
-        }
-    )
+    instance = options(**values)
     return (instance, rest) if known else instance
 
 

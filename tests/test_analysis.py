@@ -18,7 +18,7 @@ from sb3_alix.analysis.dataset import (
     nstep_windows,
 )
 from sb3_alix.analysis.measurements import CriticProbe
-from sb3_alix.analysis.offline import OfflineConfig, config_from_args, main, parse_args, run_experiment
+from sb3_alix.analysis.offline import OfflineCommand, OfflineConfig, main, parse_command, run_experiment
 from sb3_alix.analysis.report import load_results
 from sb3_alix.analysis.report import main as report_main
 
@@ -200,9 +200,10 @@ def test_results_files_of_before_read_under_trainings_keys(tmp_path):
 
 
 def test_scale_flags():
-    reduced = config_from_args(parse_args([]))
-    assert reduced == OfflineConfig()
-    paper = config_from_args(parse_args(["--paper-scale", "--seeds", "5", "--device", "cuda"]))
+    assert parse_command([]) == (OfflineCommand(), OfflineConfig())
+    assert parse_command(["--seeds", "0", "1"])[1].scale == "reduced"  # the defaults, given
+    command, paper = parse_command(["--paper-scale", "--seeds", "5", "--device", "cuda", "--workers", "2"])
+    assert command == OfflineCommand(paper_scale=True, workers=2)
     assert (paper.transitions, paper.batch_size, paper.image_size, paper.fast_render) == (
         15_000,
         256,
@@ -262,10 +263,14 @@ BAD_INPUTS = [
         "agents (--agents) = ('frozen_pretrained',): 'frozen_pretrained' uses the 'augmented' agent's encoder",
     ),
     (["--device", "gpu"], {"device": "gpu"}, "device (--device) = 'gpu': must be 'auto' or a torch device"),
-    (["--batch-size", "2.5"], None, "argument --batch-size: invalid int value: '2.5'"),
+    (["--gamma", "1.5"], {"gamma": 1.5}, "gamma (--gamma) = 1.5: must be a number in [0, 1]"),
+    (["--episode-seconds", "0"], {"episode_seconds": 0.0}, "episode_seconds (--episode-seconds) = 0.0: must be"),
+    (["--batch-size", "2.5"], None, "argument --batch-size: '2.5' is not an int"),
+    (["--lr", "fast"], None, "argument --lr: 'fast' is not a number"),
     (["--agents", "alx"], None, "argument --agents: invalid choice: 'alx'"),
-    (["--threads", "0"], None, "--threads = 0: must be an int >= 1"),
-    (["--workers", "0"], None, "--workers = 0: must be an int >= 1"),
+    (["--paper-scale", "--no-fast-render", "--seed", "1"], None, "unrecognized arguments: --seed 1"),
+    (["--threads", "0"], None, "--threads = 0: must be >= 1 (an int)"),
+    (["--workers", "0"], None, "--workers = 0: must be >= 1 (an int)"),
 ]  # fmt: skip
 
 
@@ -276,10 +281,9 @@ def test_command_refuses_bad_inputs_with_one_line_before_anything_is_written(
     tmp_path, capsys, argv, fields, expected
 ):
     out, cache = tmp_path / "out", tmp_path / "cache"
-    with pytest.raises(SystemExit) as exited:
-        main([*argv, "--out", str(out), "--cache-dir", str(cache)])
+    assert main([*argv, "--out", str(out), "--cache-dir", str(cache)]) == 2
     lines = capsys.readouterr().err.splitlines()
-    assert exited.value.code == 2 and len(lines) == 1, lines
+    assert len(lines) == 1, lines
     prefix = "python -m sb3_alix.analysis.offline: error: "
     assert lines[0].startswith(prefix) and expected in lines[0]
     assert list(tmp_path.iterdir()) == []  # no data collected, no outputs
@@ -298,14 +302,15 @@ def test_command_refuses_bad_inputs_with_one_line_before_anything_is_written(
         ({"seeds": ()}, "seeds (--seeds) = (): must be a non-empty tuple of ints"),
         ({"agents": ()}, "agents (--agents) = (): must be a non-empty tuple of strings"),
         ({"agents": ("alx",)}, "agents (--agents) = ('alx',): unknown ['alx']; allowed: augmented, non_augmented"),
-        ({"gamma": 1.5}, "gamma = 1.5: must be a number in [0, 1]"),
-        ({"gamma": float("nan")}, "gamma = nan: must be a number in [0, 1]"),
-        ({"lr": 0.0}, "lr = 0.0: must be a number > 0"),
-        ({"tau": 0}, "tau = 0: must be a number in (0, 1]"),
-        ({"actor_std": -0.1}, "actor_std = -0.1: must be a number >= 0"),
-        ({"hidden_dim": 0}, "hidden_dim = 0: must be an int >= 1"),
-        ({"episode_seconds": 0.0}, "episode_seconds = 0.0: must be a number > 0 or None"),
-        ({"episode_seconds": float("inf")}, "episode_seconds = inf: must be a number > 0 or None"),
+        ({"gamma": 1.5}, "gamma (--gamma) = 1.5: must be a number in [0, 1]"),
+        ({"gamma": float("nan")}, "gamma (--gamma) = nan: must be a number in [0, 1]"),
+        ({"lr": 0.0}, "lr (--lr) = 0.0: must be a number > 0"),
+        ({"tau": 0}, "tau (--tau) = 0: must be a number in (0, 1]"),
+        ({"actor_std": -0.1}, "actor_std (--actor-std) = -0.1: must be a number >= 0"),
+        ({"hidden_dim": 0}, "hidden_dim (--hidden-dim) = 0: must be an int >= 1"),
+        ({"episode_seconds": 0.0}, "episode_seconds (--episode-seconds) = 0.0: must be a number > 0 or None"),
+        ({"episode_seconds": float("inf")}, "episode_seconds (--episode-seconds) = inf: must be a number > 0 or None"),
+        ({"scale": 1}, "scale = 1: must be a string"),
         ({"fast_render": 1}, "fast_render (--fast-render) = 1: must be a bool"),
         (
             {"transitions": 35, "episode_seconds": 0.2, "fixed_batch": 31, "heldout_transitions": 0},
@@ -346,7 +351,7 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
         "proprioceptive", "--out", str(out), "--cache-dir", str(tmp_path / "cache"), "--threads", "2",
         "--heldout-transitions", "500",
     ]  # fmt: skip
-    main(argv)
+    assert main(argv) == 0
     table = (out / "table.md").read_text()
     for paper in ("86.5 ± 11.3", "9.2 ± 12.1", "79.1 ± 7.7", "77.6 ± 18.5", "0.021", "-1.05", "15,000"):
         assert paper in table
@@ -367,7 +372,7 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
     for png in ("fig2_td_loss.png", "fig3_q_pearson.png", "fig7_nd.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
     assert (out / "curves.csv").read_text().count("\naugmented,0,evaluation,") == 3
-    report_main([str(out / "results.json"), "--out", str(tmp_path / "redrawn")])  # from the saved curves
+    assert report_main([str(out / "results.json"), "--out", str(tmp_path / "redrawn")]) == 0  # saved curves
     assert (tmp_path / "redrawn" / "table.md").read_text() == table
     # the callback's measurement and keys (docs/diagnostics.md), and files with the older key names
     callback_keys = {
@@ -383,7 +388,7 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
     old = (out / "results.json").read_text().replace('"td_loss_zero', '"td_error_zero')
     old = old.replace('"alix/S"', '"alix_S"').replace('"alix/nd"', '"nd_train"')
     (tmp_path / "old.json").write_text(old.replace('"td_loss_nonzero', '"td_error_nonzero'))
-    report_main([str(tmp_path / "old.json"), "--out", str(tmp_path / "from_old")])
+    assert report_main([str(tmp_path / "old.json"), "--out", str(tmp_path / "from_old")]) == 0
     assert (tmp_path / "from_old" / "table.md").read_text() == table
     assert (tmp_path / "from_old" / "curves.csv").read_text() == (
         tmp_path / "redrawn" / "curves.csv"
@@ -458,7 +463,7 @@ def test_paper_scale_directions_on_the_training_batch(tmp_path):
     training batch, the non-augmented critic's Pearson(Q, target) is the highest and its
     Pearson(Q, MC return) the lowest. Never run here (no GPU was lent to this project)."""
     argv = ["--paper-scale", "--agents", "augmented", "non_augmented", "alix", "--device", "cuda"]
-    main([*argv, "--out", str(tmp_path), "--cache-dir", str(ROOT / "logs" / "analysis_cache")])
+    assert main([*argv, "--out", str(tmp_path), "--cache-dir", str(ROOT / "logs" / "analysis_cache")]) == 0
     late = late_averages(json.loads((tmp_path / "results.json").read_text()))
     target, mc = late["pearson_q_target"], late["pearson_q_mc"]
     assert target["non_augmented"] > max(target["augmented"], target["alix"])

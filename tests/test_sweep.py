@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sb3_alix import sweep
 from sb3_alix.evaluation import report
+from sb3_alix.runs import sweep
 
 needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs the sweep extra (Ray)")
 
@@ -79,9 +79,26 @@ def test_grid_covers_every_algo_first_for_each_seed(tmp_path: Path) -> None:
     [
         (["td3_alx"], ["pixel-reach"], [0], [], "unknown algorithm 'td3_alx'.*td3_alix"),
         (["der"], ["pixel-reac"], [0], [], "closest valid ids: pixel-reach"),
-        (["der"], ["pixel-reach"], [0, 0], [], "--seeds has duplicates"),
+        (["der"], ["pixel-reach"], [0, 0], [], r"--seeds = \(0, 0\): must be distinct values"),
+        (["der"], ["pixel-reach"], [-1], [], r"--seeds = -1: must be in \[0, "),
+        (["der"], ["pixel-reach"], [0], ["--cpus-per-run", "0"], "--cpus-per-run = 0.0: must be > 0"),
+        (["der"], ["pixel-reach"], [0], ["--gpus-per-run", "-1"], "--gpus-per-run = -1.0: must be >= 0"),
+        (["der"], ["pixel-reach"], [0], ["--max-retries", "-1"], "--max-retries = -1: must be >= 0"),
+        (
+            ["der"],
+            ["pixel-reach"],
+            [0],
+            ["--max-retries", "1.5"],
+            "argument --max-retries: '1.5' is not an int",
+        ),
         (["der"], ["pixel-reach"], [0], ["--address", "auto"], "--num-cpus sizes the local Ray runtime"),
-        (["der"], ["pixel-reach"], [0], ["--", "-f", "x"], r"remove \['-f'\] after --"),
+        (
+            ["der"],
+            ["pixel-reach"],
+            [0],
+            ["--", "-f", "x"],
+            r"train.py arguments \['-f'\] after --: the sweep sets",
+        ),
         (
             ["td3_alix"],
             ["pixel-reach"],
@@ -104,7 +121,7 @@ def test_bad_arguments_fail_before_ray_starts(
     argv = _sweep_args(tmp_path / "out", algos, envs[0], seeds) + extra
     assert sweep.main(argv) == 2
     err = capsys.readouterr().err
-    assert err.startswith("sweep: error:") and re.search(match, err), err
+    assert err.startswith(f"{sweep.PROG}: error: ") and err.count("\n") == 1 and re.search(match, err), err
     assert not (tmp_path / "out").exists()
 
 
@@ -228,11 +245,11 @@ def test_docs_discrete_example_runs_as_written(tmp_path: Path, monkeypatch) -> N
     sweep's checks and a run with them trains (budget cut from -n 5000 to 120 steps here)."""
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     docs = (Path(__file__).resolve().parent.parent / "docs" / "sweeps.md").read_text()
-    command = re.search(r"python -m sb3_alix\.sweep --algos dqn_alix der .*?\n(.*?)\n", docs).group(0)
+    command = re.search(r"python -m sb3_alix\.runs\.sweep --algos dqn_alix der .*?\n(.*?)\n", docs).group(0)
     train_args = command.replace("\\\n", " ").split(" -- ", 1)[1].split()
     assert train_args[:2] == ["-n", "5000"] and "--env-kwargs" in train_args
-    sweep._validate(sweep._parse(["--algos", "dqn_alix", "der", "--envs", "pixel-reach-discrete", "--seeds", "0",
-                                  "--out", str(tmp_path), "--", *train_args])[0], train_args)  # fmt: skip
+    sweep.parse(["--algos", "dqn_alix", "der", "--envs", "pixel-reach-discrete", "--seeds", "0",
+                 "--out", str(tmp_path), "--", *train_args])  # fmt: skip
     tiny = ["-n", "120", *train_args[2:]]
     tiny.insert(tiny.index("batch_size:32") + 1, "learning_starts:60")
     tiny[tiny.index("--eval-freq") + 1], tiny[tiny.index("--eval-episodes") + 1] = "60", "1"
@@ -248,4 +265,4 @@ def test_runs_launch_the_installed_module_or_a_stand_in_script(
     missing = tmp_path / "nope.py"
     argv = _sweep_args(tmp_path / "out", ["td3_alix"], "pixel-reach", [0])
     assert sweep.main([*argv, "--train-script", str(missing)]) == 2
-    assert capsys.readouterr().err == f"sweep: error: --train-script {missing}: no such file\n"
+    assert capsys.readouterr().err == f"{sweep.PROG}: error: --train-script {missing}: no such file\n"

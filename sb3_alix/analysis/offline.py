@@ -20,7 +20,6 @@ order (appendix B.1). Outputs: :mod:`sb3_alix.analysis.report`. Command::
 
 from __future__ import annotations
 
-import argparse
 import math
 import multiprocessing
 import os
@@ -48,7 +47,15 @@ from sb3_alix.analysis.dataset import (
 from sb3_alix.analysis.measurements import CriticProbe, fixed_batch_indices
 from sb3_alix.analysis.report import write_outputs
 from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, OPEN_UNIT, POSITIVE, UNIT, Bounds, matches
-from sb3_alix.commands import OneLineParser
+from sb3_alix.commands import (
+    OneLineParser,
+    add_options,
+    flags_of,
+    option,
+    parse_options,
+    parser_for,
+    run_command,
+)
 from sb3_alix.extractors import ALIXCnn
 
 PROG = "python -m sb3_alix.analysis.offline"
@@ -99,39 +106,47 @@ def _python(value: object) -> object:
 
 def _name(field: str) -> str:
     """``field`` as its errors name it: with its command-line option where it has one."""
-    return f"{field} (--{field.replace('_', '-')})" if field in CLI_FIELDS else field
+    flags = OPTION_FLAGS.get(field)
+    return field if flags is None else f"{field} ({flags})"
 
 
 @dataclass(frozen=True)
 class OfflineConfig:
     """The experiment's settings; the defaults are the reduced (2-core CPU) scale.
 
-    The constructor checks every field (type, range, the env's limits, cross-checks such as the fixed
-    batch needing that many transitions of completed episodes): a ValueError of one line naming the
-    field (and its command-line option), its value and what is allowed.
+    Every field but ``scale`` is an option of the command (:func:`parse_command`). The constructor checks
+    every field (type, range, the env's limits, cross-checks such as the fixed batch needing that many
+    transitions of completed episodes): a ValueError of one line naming the field (and its command-line
+    option), its value and what is allowed.
     """
 
     scale: str = "reduced"
-    transitions: int = 5_000
-    eval_steps: int = 1_000
-    improve_steps: int = 1_000
-    batch_size: int = 32
-    seeds: tuple[int, ...] = (0, 1)
-    image_size: int = 48
-    fast_render: bool = True
-    eval_episodes: int = 2
-    log_every: int = 100
-    fixed_batch: int = 256
-    heldout_transitions: int = 10_000
-    agents: tuple[str, ...] = tuple(AGENTS)
-    episode_seconds: float | None = None
-    data_seed: int = 0
-    gamma: float = 0.99
-    lr: float = 1e-4
-    tau: float = 0.01
-    actor_std: float = 0.1
-    hidden_dim: int = 1024
-    device: str = "auto"
+    transitions: int = option(5_000, help="random-policy transitions N of the training data")
+    eval_steps: int = option(1_000, help="policy-evaluation (SARSA) SGD steps K")
+    improve_steps: int = option(1_000, help="policy-improvement SGD steps M")
+    batch_size: int = option(32, help="SGD minibatch size")
+    seeds: tuple[int, ...] = option((0, 1), help="training seeds, e.g. --seeds 0 1 2 3")
+    image_size: int = option(48, help="side of the rendered frames, px")
+    fast_render: bool = option(True, help="render without shadows and reflections")
+    eval_episodes: int = option(2, help="env episodes per seed for the actor's return")
+    log_every: int = option(100, help="SGD steps between curve points")
+    fixed_batch: int = option(256, help="size of the fixed batches of the curves")
+    heldout_transitions: int = option(
+        10_000, help="transitions of held-out episodes (the next data seed) for the curves (0: none)"
+    )
+    agents: tuple[str, ...] = option(
+        tuple(AGENTS), help="Table 2 rows (docs/analysis.md)", choices=tuple(AGENTS), metavar="AGENT"
+    )
+    episode_seconds: float | None = option(
+        None, help="episode time limit in seconds; None: dm_control's 10 s"
+    )
+    data_seed: int = option(0, help="seed of the data collection (held-out data: data_seed + 1)")
+    gamma: float = option(0.99, help="discount")
+    lr: float = option(1e-4, help="Adam learning rate of every network")
+    tau: float = option(0.01, help="EMA rate of the target trunk and heads")
+    actor_std: float = option(0.1, help="std of the actor's exploration noise inside its loss")
+    hidden_dim: int = option(1024, help="width of the trunks' and heads' hidden layers")
+    device: str = option("auto", help="auto (CUDA when there is one), cpu, cuda, cuda:1, ...")
 
     def __post_init__(self) -> None:
         hints = typing.get_type_hints(OfflineConfig)
@@ -504,81 +519,64 @@ def run_experiment(
     }
 
 
+OPTION_FLAGS = {f.name: flags_of(f)[-1] for f in fields(OfflineConfig) if "option" in f.metadata}
+
+
+@dataclass(frozen=True)
+class OfflineCommand:
+    """The command's options that are not :class:`OfflineConfig` fields."""
+
+    paper_scale: bool = option(
+        False, help="the paper's scale (use a GPU) as the defaults of the experiment settings below"
+    )
+    threads: int | None = option(None, help="torch CPU threads; None: torch's own", bounds=AT_LEAST_1)
+    workers: int = option(1, help="processes running seeds in parallel", bounds=AT_LEAST_1)
+    out: Path = option(Path("logs/analysis_offline"), help="output folder")
+    cache_dir: Path = option(Path("logs/analysis_cache"), help="dataset cache folder")
+
+
 def _parser() -> OneLineParser:
-    parser = OneLineParser(
-        prog=PROG,
-        description="Offline self-overfitting experiment of A-LIX (Cetin et al. 2022, section 3.2, Table 2).",
+    parser = parser_for(
+        OfflineCommand,
+        PROG,
+        "Offline self-overfitting experiment of A-LIX (Cetin et al. 2022, section 3.2, Table 2).",
     )
-    parser.add_argument("--paper-scale", action="store_true", help="the paper's scale (use a GPU)")
-    parser.add_argument("--transitions", type=int, help="random-policy transitions N")
-    parser.add_argument("--eval-steps", type=int, help="policy-evaluation (SARSA) SGD steps K")
-    parser.add_argument("--improve-steps", type=int, help="policy-improvement SGD steps M")
-    parser.add_argument("--batch-size", type=int)
-    parser.add_argument("--seeds", type=int, nargs="+", help="training seeds, e.g. --seeds 0 1 2 3")
-    parser.add_argument("--agents", nargs="+", choices=list(AGENTS), help="default: all Table 2 rows")
-    parser.add_argument("--image-size", type=int)
-    parser.add_argument("--fast-render", action=argparse.BooleanOptionalAction, default=None)
-    parser.add_argument("--eval-episodes", type=int, help="env episodes per seed for the return")
-    parser.add_argument("--log-every", type=int, help="SGD steps between curve points")
-    parser.add_argument("--fixed-batch", type=int, help="size of the fixed batch of the curves")
-    parser.add_argument(
-        "--heldout-transitions", type=int, help="held-out episodes' transitions for the curves (0: none)"
+    return add_options(
+        parser, OfflineConfig, "experiment settings (OfflineConfig; defaults: the reduced scale)"
     )
-    parser.add_argument("--data-seed", type=int)
-    parser.add_argument("--device", help="auto (default), cpu, cuda, cuda:1, ...")
-    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
-    parser.add_argument(
-        "--workers", type=int, default=1, help="processes running seeds in parallel (default 1)"
-    )
-    parser.add_argument("--out", default="logs/analysis_offline", help="output folder")
-    parser.add_argument("--cache-dir", default="logs/analysis_cache", help="dataset cache folder")
-    return parser
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    """The command line; a malformed option raises a one-line ValueError."""
-    args = _parser().parse_args(argv)
-    for option in ("threads", "workers"):
-        value = getattr(args, option)
-        if value is not None and not AT_LEAST_1.allows(value):
-            raise ValueError(f"--{option} = {value}: must be an int {AT_LEAST_1}")
-    return args
+def parse_command(argv: list[str]) -> tuple[OfflineCommand, OfflineConfig]:
+    """The command line: the command's options and the config, the scale's with the options given on top
+    (``scale`` then ends in ``, modified``); a bad one raises a one-line ValueError."""
+    parser = _parser()
+    command = parse_options(OfflineCommand, argv, parser)
+    scale = OfflineConfig(**PAPER_SCALE) if command.paper_scale else OfflineConfig()
+    parser.set_defaults(**asdict(scale))
+    config = parse_options(OfflineConfig, argv, parser)
+    return command, config if config == scale else replace(config, scale=f"{scale.scale}, modified")
 
 
-CLI_FIELDS = frozenset(vars(_parser().parse_args([]))) & {f.name for f in fields(OfflineConfig)}
-
-
-def config_from_args(args: argparse.Namespace) -> OfflineConfig:
-    """The scale's config with the options given on top (checked by its constructor)."""
-    config = OfflineConfig(**PAPER_SCALE) if args.paper_scale else OfflineConfig()
-    overrides = {
-        f.name: getattr(args, f.name)
-        for f in fields(OfflineConfig)
-        if getattr(args, f.name, None) is not None
-    }
-    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
-    if overrides:
-        overrides["scale"] = f"{config.scale}, modified"
-    return replace(config, **overrides)
-
-
-def main(argv: list[str] | None = None) -> None:
-    """The command line; a bad option or config field exits 2 with one line, before anything is collected."""
-    try:
-        args = parse_args(argv)
-        config = config_from_args(args)
-    except ValueError as error:
-        print(f"{PROG}: error: {error}", file=sys.stderr)
-        raise SystemExit(2) from None
-    if args.threads is not None:
-        th.set_num_threads(args.threads)
-    command = f"{PROG} " + shlex.join(sys.argv[1:] if argv is None else argv)
+def run_command_line(argv: list[str]) -> None:
+    """Run the experiment of the command line ``argv``; every input is checked before anything is collected."""
+    command, config = parse_command(argv)
+    if command.threads is not None:
+        th.set_num_threads(command.threads)
     results = run_experiment(
-        config, args.cache_dir, command=command.strip(), workers=args.workers, worker_threads=args.threads
+        config,
+        command.cache_dir,
+        command=f"{PROG} {shlex.join(argv)}".strip(),
+        workers=command.workers,
+        worker_threads=command.threads,
     )
-    table = write_outputs(results, args.out)
+    table = write_outputs(results, command.out)
     print(f"wrote {table} and the plots in {table.parent} ({results['seconds'] / 60:.1f} min)")
 
 
+def main(argv: list[str] | None = None) -> int:
+    """The command; returns the exit status (2, with one line: a bad option or config field)."""
+    return run_command(PROG, run_command_line, argv)
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -10,10 +10,11 @@ training's keys, :data:`~sb3_alix.common.log_keys.LEGACY_KEYS`).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -23,6 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sb3_alix.analysis.agents import AGENTS  # noqa: E402
+from sb3_alix.commands import option, parse_options, parser_for, run_command  # noqa: E402
 from sb3_alix.common.log_keys import LEGACY_KEYS, SHIFT, alix_key  # noqa: E402
 
 # The paper's setting for each entry of the scale table (section 3.2, appendix B.1 and B.3).
@@ -368,15 +370,37 @@ def write_outputs(results: dict, out_dir: Path | str) -> Path:
     return table
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m sb3_alix.analysis.report", description=__doc__.split("\n")[0]
+PROG = "python -m sb3_alix.analysis.report"
+
+
+@dataclass(frozen=True)
+class RedrawOptions:
+    """The options of ``python -m sb3_alix.analysis.report``."""
+
+    results: Path = option(
+        help="a results.json written by python -m sb3_alix.analysis.offline", flags=("RESULTS",)
     )
-    parser.add_argument("results", type=Path, help="a results.json written by sb3_alix.analysis.offline")
-    parser.add_argument("--out", type=Path, help="output folder (default: the results' folder)")
-    args = parser.parse_args(argv)
-    print(write_outputs(load_results(args.results), args.out or args.results.parent))
+    out: Path | None = option(None, help="output folder; None: the results' folder")
+
+    def __post_init__(self) -> None:
+        if not self.results.is_file():
+            raise ValueError(f"RESULTS {self.results}: no such file")
+
+
+def redraw(argv: list[str]) -> None:
+    """Write the outputs of the saved results the command line ``argv`` names; prints ``table.md``'s path."""
+    options = parse_options(
+        RedrawOptions,
+        argv,
+        parser_for(RedrawOptions, PROG, "Redraw the offline experiment's outputs from its results.json."),
+    )
+    print(write_outputs(load_results(options.results), options.out or options.results.parent))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command; returns the exit status (2, with one line: a bad input)."""
+    return run_command(PROG, redraw, argv)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

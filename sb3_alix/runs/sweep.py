@@ -27,7 +27,6 @@ The exit status is 1 if any run failed.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import os
@@ -43,11 +42,14 @@ import numpy as np
 
 from sb3_alix import layout
 from sb3_alix.algorithms import check_algo
+from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, POSITIVE
+from sb3_alix.commands import SEED_BOUNDS, option, parse_options, parser_for, run_command
 from sb3_alix.envs import check_env_id
 from sb3_alix.layout import MARKER
 from sb3_alix.runs.checkpoints import CheckpointError, find_checkpoint
-from sb3_alix.runs.options import parse, prepare
+from sb3_alix.runs.train import check_train_args
 
+PROG = "python -m sb3_alix.runs.sweep"
 # what every run executes (with the worker's Python): the installed package's module, no file path
 TRAIN_MODULE = "sb3_alix.runs.train"
 # set by the sweep for every run; -uuid would change rl-zoo3's run folder name
@@ -195,54 +197,72 @@ def _format_eval(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.1f}"
 
 
-def _parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
-    train_args: list[str] = []
-    if "--" in argv:
-        split = argv.index("--")
-        argv, train_args = argv[:split], argv[split + 1 :]
-    parser = argparse.ArgumentParser(
-        prog="python -m sb3_alix.runs.sweep",
-        description=__doc__.splitlines()[0],
-        epilog="arguments after -- go to every train.py run",
+@dataclass(frozen=True, kw_only=True)
+class SweepOptions:
+    """The sweep's options, checked when made (train.py's arguments after ``--``: :func:`parse`)."""
+
+    algos: tuple[str, ...] = option(help="algorithm keys, e.g. td3_alix drqv2", metavar="ALGO")
+    envs: tuple[str, ...] = option(help="env ids, e.g. dmc-cheetah-run pixel-reach", metavar="ENV")
+    seeds: tuple[int, ...] = option(help="seeds of every (algo, env)", bounds=SEED_BOUNDS, metavar="SEED")
+    out: Path = option(help="sweep folder (on storage every node sees)")
+    address: str | None = option(
+        None, help="Ray cluster address (auto, HOST:PORT, ray://HEAD:10001); None: a local Ray runtime"
     )
-    parser.add_argument("--algos", nargs="+", required=True)
-    parser.add_argument("--envs", nargs="+", required=True)
-    parser.add_argument("--seeds", nargs="+", type=int, required=True)
-    parser.add_argument("--out", type=Path, required=True, help="sweep folder (on storage every node sees)")
-    parser.add_argument("--address", help="Ray cluster address (auto, ray://HEAD:10001); default: local Ray")
-    parser.add_argument("--num-cpus", type=int, help="CPUs of the local Ray runtime (default: all)")
-    parser.add_argument("--cpus-per-run", type=float, default=1.0)
-    parser.add_argument("--gpus-per-run", type=float, default=0.0)
-    parser.add_argument("--max-retries", type=int, default=2, help="extra attempts for a failed run")
-    parser.add_argument(
-        "--train-script", type=Path, help=f"a script run instead of python -m {TRAIN_MODULE} (tests)"
+    num_cpus: int | None = option(None, help="CPUs of the local Ray runtime; None: all", bounds=AT_LEAST_1)
+    cpus_per_run: float = option(1.0, help="CPUs Ray holds for each run", bounds=POSITIVE)
+    gpus_per_run: float = option(
+        0.0, help="GPUs Ray holds for each run (0.25: four share one)", bounds=AT_LEAST_0
     )
-    return parser.parse_args(argv), train_args
+    max_retries: int = option(2, help="extra attempts for a failed run", bounds=AT_LEAST_0)
+    train_script: Path | None = option(
+        None, help=f"a script run instead of python -m {TRAIN_MODULE} (tests); None: that module"
+    )
+
+    def __post_init__(self) -> None:
+        for flag, check, values in (("--algos", check_algo, self.algos), ("--envs", check_env_id, self.envs)):
+            for value in values:
+                try:
+                    check(value)
+                except ValueError as error:
+                    raise ValueError(f"{flag}: {error}") from None
+        for name in ("algos", "envs", "seeds"):
+            values = getattr(self, name)
+            if len(set(values)) < len(values):
+                raise ValueError(f"--{name} = {values!r}: must be distinct values")
+        if self.address is not None and self.num_cpus is not None:
+            raise ValueError(
+                f"--num-cpus = {self.num_cpus} with --address = {self.address!r}: --num-cpus sizes the "
+                "local Ray runtime, a cluster has its own; pass one of them"
+            )
+        if self.train_script is not None and not self.train_script.is_file():
+            raise ValueError(f"--train-script {self.train_script}: no such file")
 
 
-def _validate(args: argparse.Namespace, train_args: list[str]) -> None:
-    for algo in args.algos:
-        check_algo(algo)
-    for env in args.envs:
-        check_env_id(env)
-    for name in ("algos", "envs", "seeds"):
-        values = getattr(args, name)
-        if len(set(values)) < len(values):
-            raise ValueError(f"--{name} has duplicates: {values}")
-    if min(args.seeds) < 0:
-        raise ValueError(f"seeds must be >= 0, got {args.seeds}")
-    if args.cpus_per_run <= 0 or args.gpus_per_run < 0 or args.max_retries < 0:
-        raise ValueError("need --cpus-per-run > 0, --gpus-per-run >= 0 and --max-retries >= 0")
-    if args.address is not None and args.num_cpus is not None:
-        raise ValueError("--num-cpus sizes the local Ray runtime; a cluster (--address) has its own")
+PARSER = parser_for(
+    SweepOptions,
+    PROG,
+    f"Algorithm x env x seed sweeps of train.py (python -m {TRAIN_MODULE}) on Ray, on this machine or on "
+    "a cluster.",
+    epilog=f"Arguments after -- go to every train.py run, checked as train.py checks them; the sweep "
+    f"sets {', '.join(RESERVED_ARGS)} itself.",
+)
+
+
+def parse(argv: Sequence[str]) -> tuple[SweepOptions, list[str]]:
+    """The sweep's options and the train.py arguments after ``--``, every run's checked as train.py
+    checks them (none with ``--train-script``)."""
+    argv = list(argv)
+    split = argv.index("--") if "--" in argv else len(argv)
+    options, train_args = parse_options(SweepOptions, argv[:split], PARSER), argv[split + 1 :]
     reserved = [a for a in train_args if a.split("=")[0] in RESERVED_ARGS]
     if reserved:
-        raise ValueError(f"the sweep sets {', '.join(RESERVED_ARGS)} itself; remove {reserved} after --")
-    if args.train_script is not None and not args.train_script.is_file():
-        raise ValueError(f"--train-script {args.train_script}: no such file")
-    if args.train_script is None:  # every run's arguments, checked as train.py does
-        for algo, env in itertools.product(args.algos, args.envs):
-            prepare(parse(train_py_args(RunSpec(algo, env, args.seeds[0]), args.out, train_args)))
+        raise ValueError(
+            f"train.py arguments {reserved} after --: the sweep sets {', '.join(RESERVED_ARGS)} itself; remove them"
+        )
+    if options.train_script is None:
+        for algo, env in itertools.product(options.algos, options.envs):
+            check_train_args(train_py_args(RunSpec(algo, env, options.seeds[0]), options.out, train_args))
+    return options, train_args
 
 
 def _pending(specs: list[RunSpec], out: Path, train_args: list[str]) -> list[RunSpec]:
@@ -265,36 +285,38 @@ def _pending(specs: list[RunSpec], out: Path, train_args: list[str]) -> list[Run
     return todo
 
 
-def _start_ray(args: argparse.Namespace):
+def _start_ray(options: SweepOptions):
     import ray
 
-    if args.address is None:
-        ray.init(address="local", num_cpus=args.num_cpus, include_dashboard=False)
-    else:
-        ray.init(address=args.address)
+    try:
+        if options.address is None:
+            ray.init(address="local", num_cpus=options.num_cpus, include_dashboard=False)
+        else:
+            ray.init(address=options.address)
+    except ConnectionError as error:
+        raise ValueError(f"--address = {options.address!r}: {error}") from None
     have = ray.cluster_resources()
-    need = {"CPU": args.cpus_per_run, "GPU": args.gpus_per_run}
+    need = {"CPU": options.cpus_per_run, "GPU": options.gpus_per_run}
     short = {k: (v, have.get(k, 0.0)) for k, v in need.items() if v > have.get(k, 0.0)}
     if short:
         text = ", ".join(f"{v:g} {k} per run but the cluster has {h:g}" for k, (v, h) in short.items())
-        if args.address is None:
+        if options.address is None:
             ray.shutdown()
             raise ValueError(f"runs could never start: {text}")
         print(f"warning: {text}; runs wait until the cluster grows", flush=True)
     return ray
 
 
-def _execute(
-    args: argparse.Namespace, todo: list[RunSpec], out: Path, train_args: list[str]
-) -> list[Attempt]:
+def _execute(options: SweepOptions, todo: list[RunSpec], out: Path, train_args: list[str]) -> list[Attempt]:
     """Run ``todo`` on Ray with retries; returns the final attempt of every run that still failed."""
-    ray = _start_ray(args)
+    ray = _start_ray(options)
     task = ray.remote(run_attempt).options(
-        num_cpus=args.cpus_per_run, num_gpus=args.gpus_per_run, max_retries=0
+        num_cpus=options.cpus_per_run, num_gpus=options.gpus_per_run, max_retries=0
     )
+    script = None if options.train_script is None else options.train_script.resolve()
 
     def submit(spec: RunSpec, number: int):
-        return task.remote(spec, out, train_args, args.train_script, number)
+        return task.remote(spec, out, train_args, script, number)
 
     started = time.monotonic()
     pending = {submit(spec, 1): (spec, 1) for spec in todo}
@@ -310,9 +332,9 @@ def _execute(
                 attempt = Attempt(
                     spec, number, 0.0, error=f"Ray: {type(err).__name__}", stderr_tail=_tail(str(err))
                 )
-            if attempt.error and number <= args.max_retries:
+            if attempt.error and number <= options.max_retries:
                 print(
-                    f"{spec}: attempt {number}/{args.max_retries + 1} failed ({attempt.error}) after "
+                    f"{spec}: attempt {number}/{options.max_retries + 1} failed ({attempt.error}) after "
                     f"{attempt.seconds:.0f} s; retrying",
                     flush=True,
                 )
@@ -334,60 +356,56 @@ def _execute(
     return failed
 
 
-def _report_command(args: argparse.Namespace, out: Path) -> str | None:
+def _report_command(options: SweepOptions, out: Path) -> str | None:
     from sb3_alix.evaluation.score_ranges import check_supported
 
     try:
-        check_supported(args.envs)
+        check_supported(options.envs)
     except ValueError:
         return None
     return (
-        f"python -m sb3_alix.evaluation.report --log-folder {out} --algos {' '.join(args.algos)} "
-        f"--envs {' '.join(args.envs)} --out {out / 'report'}"
+        f"python -m sb3_alix.evaluation.report --log-folder {out} --algos {' '.join(options.algos)} "
+        f"--envs {' '.join(options.envs)} --out {out / 'report'}"
     )
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point; returns the exit status (1 if a run failed)."""
-    args, train_args = _parse(list(sys.argv[1:] if argv is None else argv))
-    try:
-        _validate(args, train_args)
-        out = args.out.resolve()
-        if args.train_script is not None:
-            args.train_script = args.train_script.resolve()
-        specs = grid(args.algos, args.envs, args.seeds)
-        todo = _pending(specs, out, train_args)
-        failed: list[Attempt] = []
-        if todo:
-            try:
-                import ray  # noqa: F401
-            except ImportError:
-                print(RAY_MISSING, file=sys.stderr)
-                return 1
+def run_sweep(argv: list[str]) -> int:
+    """The sweep of the command line ``argv``; returns the exit status (1 if a run failed)."""
+    options, train_args = parse(argv)
+    out = options.out.resolve()
+    specs = grid(options.algos, options.envs, options.seeds)
+    todo = _pending(specs, out, train_args)
+    failed: list[Attempt] = []
+    if todo:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            print(RAY_MISSING, file=sys.stderr)
+            return 1
+        print(f"{len(specs)} runs: {len(specs) - len(todo)} finished earlier, {len(todo)} to run", flush=True)
+        try:
+            failed = _execute(options, todo, out, train_args)
+        except KeyboardInterrupt:
             print(
-                f"{len(specs)} runs: {len(specs) - len(todo)} finished earlier, {len(todo)} to run",
-                flush=True,
+                "\ninterrupted: finished runs keep their markers; re-launch the same command to go on",
+                file=sys.stderr,
             )
-            failed = _execute(args, todo, out, train_args)
-        else:
-            print(f"nothing to run: all {len(specs)} runs finished earlier")
-    except (ValueError, ConnectionError) as err:
-        print(f"sweep: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(
-            "\ninterrupted: finished runs keep their markers; re-launch the same command to go on",
-            file=sys.stderr,
-        )
-        return 130
+            return 130
+    else:
+        print(f"nothing to run: all {len(specs)} runs finished earlier")
     for attempt in failed:
         folder = attempt.spec.folder(out)
         print(f"\nFAILED {attempt.spec} ({attempt.error}); full logs: {folder}/train.log, {folder}/train.err")
         print("    " + (attempt.stderr_tail or "(stderr empty)").replace("\n", "\n    "))
-    command = _report_command(args, out)
+    command = _report_command(options, out)
     if command and len(failed) < len(specs):
         print(f"\nReport: {command}")
     return 1 if failed else 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the exit status (2: a bad input or an unreachable cluster)."""
+    return run_command(PROG, run_sweep, argv)
 
 
 if __name__ == "__main__":
