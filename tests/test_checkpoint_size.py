@@ -89,22 +89,31 @@ def test_segments_rebuild_the_buffer_bitwise_through_wraps(cls, n_envs, tmp_path
     assert len(buf.frame_segments) <= 3
 
 
+def training_env():
+    return make_vec_env("pixel-reach", n_envs=1, seed=0)
+
+
 def build(folder: Path, buffer_size: int):
     model = TD3ALIX(
         "CnnPolicy",
-        make_vec_env("pixel-reach", n_envs=1, seed=0),
+        training_env(),
         seed=0,
         buffer_size=buffer_size,
         learning_starts=100,
         batch_size=8,
         policy_kwargs=dict(hidden_dim=32),
     )
+    return model, *run_callbacks(folder)
+
+
+def run_callbacks(folder: Path):
+    """The evaluation callback and the checkpoints, of a new or resumed run."""
     evaluation = EvalCallback(
         make_vec_env("pixel-reach", n_envs=1, seed=1), eval_freq=150, n_eval_episodes=2, log_path=str(folder),
         verbose=0,
     )  # fmt: skip
     checkpoints = ResumableCheckpointCallback(120, folder, keep=2, callbacks=[evaluation], verbose=0)
-    return model, evaluation, checkpoints
+    return evaluation, checkpoints
 
 
 def test_checkpoints_of_a_1m_buffer_hold_the_stored_frames_and_resume_bitwise(tmp_path):
@@ -134,8 +143,8 @@ def test_checkpoints_of_a_1m_buffer_hold_the_stored_frames_and_resume_bitwise(tm
         second / "frames_0000000120-0000000240.npy", third / "frames_0000000120-0000000240.npy"
     )
 
-    resumed, evaluation2, checkpoints2 = build(tmp_path / "b", 1_000_000)
-    restore_checkpoint(resumed, second, [evaluation2])
+    evaluation2, checkpoints2 = run_callbacks(tmp_path / "b")
+    resumed, _ = restore_checkpoint(second, TD3ALIX, training_env(), [evaluation2])
     assert resumed.num_timesteps == 240
     resumed.learn(total - 240, callback=[evaluation2, checkpoints2], reset_num_timesteps=False)
     assert_equal(model.policy.state_dict(), resumed.policy.state_dict())
@@ -183,8 +192,8 @@ def test_checkpoint_of_the_format_before_segments_still_resumes(tmp_path):
         if p.name != "manifest.json"
     }
     (checkpoint / "manifest.json").write_text(json.dumps(manifest))
-    resumed, evaluation2, checkpoints2 = build(tmp_path / "b", 1000)
-    restore_checkpoint(resumed, checkpoint, [evaluation2])
+    evaluation2, checkpoints2 = run_callbacks(tmp_path / "b")
+    resumed, _ = restore_checkpoint(checkpoint, TD3ALIX, training_env(), [evaluation2])
     assert resumed.replay_buffer._added == 120 and resumed.replay_buffer.frame_segments == ()
     assert_same_buffer(buffer, resumed.replay_buffer)
     resumed.learn(250 - 120, callback=[evaluation2, checkpoints2], reset_num_timesteps=False)

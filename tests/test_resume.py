@@ -20,8 +20,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_alix.dqn_alix import DQNALIX
+from sb3_alix.envs.snapshots import env_snapshot, restore_env
 from sb3_alix.layout import checkpoint_step, list_checkpoints
-from sb3_alix.runs import run_state
 from sb3_alix.runs.checkpoints import (
     CheckpointError,
     ResumableCheckpointCallback,
@@ -42,18 +42,29 @@ AGENTS = {  # class, env id, env kwargs, hyperparameters
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
+def training_env(agent: str):
+    _, env_id, env_kwargs, _ = AGENTS[agent]
+    return make_vec_env(env_id, n_envs=1, seed=0, env_kwargs=env_kwargs)
+
+
 def build(agent: str, folder: Path, save_freq: int = 120):
     """A fresh model with an evaluation callback and checkpoints every ``save_freq`` steps."""
-    cls, env_id, env_kwargs, kwargs = AGENTS[agent]
+    cls, _, _, kwargs = AGENTS[agent]
     model = cls(
         "CnnPolicy",
-        make_vec_env(env_id, n_envs=1, seed=0, env_kwargs=env_kwargs),
+        training_env(agent),
         seed=0,
         buffer_size=1000,
         learning_starts=100,
         batch_size=8,
         **kwargs,
     )
+    return model, *run_callbacks(agent, folder, save_freq)
+
+
+def run_callbacks(agent: str, folder: Path, save_freq: int = 120):
+    """The evaluation callback and the checkpoints every ``save_freq`` steps, of a new or resumed run."""
+    _, env_id, env_kwargs, _ = AGENTS[agent]
     evaluation = EvalCallback(
         make_vec_env(env_id, n_envs=1, seed=1, env_kwargs=env_kwargs),
         eval_freq=150,
@@ -62,7 +73,7 @@ def build(agent: str, folder: Path, save_freq: int = 120):
         verbose=0,
     )
     checkpoints = ResumableCheckpointCallback(save_freq, folder, keep=5, callbacks=[evaluation], verbose=0)
-    return model, evaluation, checkpoints
+    return evaluation, checkpoints
 
 
 def state_of(model) -> dict:
@@ -87,8 +98,8 @@ def test_resumed_run_is_bitwise_equal_to_the_uninterrupted_one(agent, tmp_path):
     saved = list_checkpoints(tmp_path / "a")
     assert [checkpoint_step(p) for p in saved] == [120, 240, 360]
 
-    resumed, evaluation2, checkpoints2 = build(agent, tmp_path / "b")
-    restore_checkpoint(resumed, saved[1], [evaluation2])
+    evaluation2, checkpoints2 = run_callbacks(agent, tmp_path / "b")
+    resumed, _ = restore_checkpoint(saved[1], AGENTS[agent][0], training_env(agent), [evaluation2])
     assert resumed.num_timesteps == 240
     resumed.learn(
         total - resumed.num_timesteps, callback=[evaluation2, checkpoints2], reset_num_timesteps=False
@@ -115,19 +126,19 @@ def test_env_snapshot_continues_the_same_episodes(env_id, env_kwargs, steps):
     env.reset()
     for _ in range(30):
         env.step(np.array([env.action_space.sample()]))
-    snapshot = pickle.loads(pickle.dumps(run_state.env_snapshot(env)))
+    snapshot = pickle.loads(pickle.dumps(env_snapshot(env)))
     actions = [np.array([env.action_space.sample()]) for _ in range(steps)]
     expected = [env.step(action)[:3] for action in actions]
     other = make_vec_env(env_id, n_envs=1, seed=7, env_kwargs=env_kwargs)
     other.reset()
-    run_state.restore_env(other, snapshot)
+    restore_env(other, snapshot)
     for action, (obs, reward, done) in zip(actions, expected, strict=True):
         obs2, reward2, done2, _ = other.step(action)
         assert np.array_equal(obs, obs2) and reward == reward2 and done == done2
 
 
 class UnknownWrapper(gym.Wrapper):
-    """A wrapper :mod:`sb3_alix.runs.run_state` knows nothing about."""
+    """A wrapper :mod:`sb3_alix.envs.snapshots` knows nothing about."""
 
 
 def test_env_without_snapshot_restarts_its_episode_truncated(tmp_path):
@@ -138,8 +149,7 @@ def test_env_without_snapshot_restarts_its_episode_truncated(tmp_path):
     checkpoint = find_checkpoint(tmp_path)
     assert json.loads((checkpoint / "manifest.json").read_text())["env_restored_exactly"] is False
     env2 = make_vec_env("pixel-reach", n_envs=1, seed=0, wrapper_class=UnknownWrapper)
-    resumed = TD3ALIX("CnnPolicy", env2, learning_starts=50, batch_size=8, buffer_size=1000, seed=0)
-    restore_checkpoint(resumed, checkpoint)
+    resumed, _ = restore_checkpoint(checkpoint, TD3ALIX, env2)
     resumed.learn(140 - resumed.num_timesteps, reset_num_timesteps=False)
     buffer = resumed.replay_buffer
     assert buffer.timeouts[119, 0] and not buffer.dones[119, 0]  # step 120 was mid-episode (50-step episodes)
@@ -184,9 +194,8 @@ def test_damaged_checkpoint_is_named_and_fallback_takes_the_previous(how, tmp_pa
 def test_restore_refuses_another_algorithm(tmp_path):
     model, evaluation, checkpoints = build("td3_alix", tmp_path, save_freq=100)
     model.learn(150, callback=[checkpoints])
-    other, _, _ = build("dqn_alix", tmp_path / "other")
     with pytest.raises(CheckpointError, match="of TD3ALIX, not DQNALIX"):
-        restore_checkpoint(other, list_checkpoints(tmp_path)[-1])
+        restore_checkpoint(list_checkpoints(tmp_path)[-1], DQNALIX, training_env("dqn_alix"))
 
 
 # ------------------------------------------------------------------ train.py, killed and resumed
@@ -233,15 +242,7 @@ def test_restored_state_equals_the_last_checkpoint(killed_run):
     _, run_dir = killed_run
     checkpoint = find_checkpoint(run_dir)
     step = json.loads((checkpoint / "manifest.json").read_text())["num_timesteps"]
-    model = TD3ALIX(
-        "CnnPolicy",
-        make_vec_env("pixel-reach", n_envs=1, seed=5),
-        learning_starts=100,
-        batch_size=8,
-        buffer_size=1000,
-        policy_kwargs=dict(hidden_dim=32),
-    )
-    restore_checkpoint(model, checkpoint)
+    model, _ = restore_checkpoint(checkpoint, TD3ALIX, make_vec_env("pixel-reach", n_envs=1, seed=5))
     assert model.num_timesteps == step
     _, params, _ = load_from_zip_file(checkpoint / "model.zip")
     assert_equal(params["policy"], model.policy.state_dict())

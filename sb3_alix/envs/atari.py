@@ -2,9 +2,10 @@
 
 Built from gymnasium's and SB3's own wrappers, outermost last:
 
-1. ``ale_py.AtariEnv`` with ``frameskip=1``, the minimal action set, ``repeat_action_probability``
-   (sticky actions; 0 by default, as in the Atari 100k benchmark) and a cap of 108,000 frames per
-   episode, which ALE reports as ``truncated=True`` (27,000 agent steps);
+1. :class:`Atari100kEnv` (ALE's ``AtariEnv`` with an env snapshot) with ``frameskip=1``, the minimal
+   action set, ``repeat_action_probability`` (sticky actions; 0 by default, as in the Atari 100k
+   benchmark) and a cap of 108,000 frames per episode, which ALE reports as ``truncated=True``
+   (27,000 agent steps);
 2. ``gymnasium.wrappers.AtariPreprocessing``: up to 30 no-op starts, action repeat 4 with a max-pool
    of the last two frames, 84x84 grayscale, uint8;
 3. ``stable_baselines3.common.atari_wrappers.EpisodicLifeEnv`` when ``terminal_on_life_loss``: a lost
@@ -14,13 +15,22 @@ Built from gymnasium's and SB3's own wrappers, outermost last:
    ``(4, 84, 84)`` stack, newest frame last, the reset frame repeated after ``reset`` (the rule
    :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer` relies on).
 
+Its env snapshot (:mod:`sb3_alix.envs.snapshots`) holds the emulator with ALE's RNG, the no-op RNG and
+the wrappers' lives, max-pool buffers and frame stack (:data:`SNAPSHOT_ATTRIBUTES`): a resumed run
+continues its episodes.
+
 Training uses the registered defaults (clipped rewards, life loss not terminal); evaluation uses
 :data:`EVAL_KWARGS` (full games, unclipped scores): ``gym.make("atari100k-pong", **EVAL_KWARGS)``.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any, ClassVar
+
+import ale_py
 import gymnasium as gym
+from ale_py.env import AtariEnv
 from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
 from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeEnv
 
@@ -35,6 +45,30 @@ MAX_EPISODE_FRAMES = 108_000
 
 EVAL_KWARGS: dict[str, bool] = {"clip_rewards": False, "terminal_on_life_loss": False}
 """Evaluation env: whole games (every life) and raw scores, as the paper reports them."""
+
+SNAPSHOT_ATTRIBUTES: dict[type, tuple[str, ...]] = {
+    AtariEnv: ("ale",),
+    AtariPreprocessing: ("lives", "game_over", "obs_buffer"),
+    EpisodicLifeEnv: ("lives", "was_real_done"),
+    ClipRewardEnv: (),
+    FrameStackObservation: ("obs_queue",),
+}
+"""What the Atari env snapshot reads: ALE's interface on the env, and the episode state of the wrappers
+this module builds the env with (copied as they are)."""
+
+
+class Atari100kEnv(AtariEnv):
+    """ALE's ``AtariEnv`` that takes part in env snapshots (:mod:`sb3_alix.envs.snapshots`)."""
+
+    snapshot_wrappers: ClassVar[dict[type, tuple[str, ...]]] = SNAPSHOT_ATTRIBUTES
+
+    def snapshot(self) -> dict[str, Any]:
+        """The emulator (with ALE's RNG, so sticky actions repeat) and the env's no-op RNG."""
+        return {"ale": self.ale.cloneState(include_rng=True), "np_random": self.np_random.bit_generator.state}
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        self.ale.restoreState(snapshot["ale"])
+        self.np_random.bit_generator.state = snapshot["np_random"]
 
 
 @checks_arguments(
@@ -69,13 +103,11 @@ def make_atari100k(
     :param terminal_on_life_loss: a lost life ends the learner's episode (not the game).
     :param max_episode_frames: emulator frames before truncation (108k).
     """
-    import ale_py
-
     if game not in ATARI100K_GAMES:
         raise ValueError(f"unknown Atari 100k game {game!r}; valid: {list(ATARI100K_GAMES)}")
     gym.register_envs(ale_py)
-    env = gym.make(
-        f"ALE/{game}-v5",
+    env = gym.make(  # ALE's v5 env, as Atari100kEnv
+        dataclasses.replace(gym.spec(f"ALE/{game}-v5"), entry_point=Atari100kEnv),
         frameskip=1,
         repeat_action_probability=repeat_action_probability,
         full_action_space=False,

@@ -23,6 +23,7 @@ from absl import logging as absl_logging
 
 from sb3_alix.arguments import AT_LEAST_1, POSITIVE, Bounds, CheckedArguments
 from sb3_alix.envs.registration import REACH_DUPLO, SelfTruncatingMixin
+from sb3_alix.envs.snapshots import readable
 
 # What to do when MuJoCo's renderer fails, per MUJOCO_GL value (others: GL_FIX_DEFAULT).
 GL_FIXES: dict[str, str] = {
@@ -59,6 +60,10 @@ FAST_RENDER_FLAGS: dict[str, bool] = {"shadow": False, "reflection": False}
 DEFAULT_CAMERAS: dict[str, int | str] = {"quadruped": 2, REACH_DUPLO[0]: "front_close"}
 # dm_control.manipulation.load's time limit (seconds).
 REACH_DUPLO_TIME_LIMIT = 10.0
+SNAPSHOT_ATTRIBUTES: dict[type, tuple[str, ...]] = {
+    control.Environment: ("_physics", "_step_count", "_reset_next_step"),
+}
+"""What :meth:`DMCPixelEnv.snapshot` reads of dm_control (the suite task's env)."""
 
 
 # MuJoCo's compiler warns, through dm_control's absl logger, on cheetah.xml's ``<compiler settotalmass>``
@@ -264,10 +269,12 @@ class DMCPixelEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.
         return self._observation(), float(reward), terminated, truncated, info
 
     def snapshot(self) -> dict[str, Any] | None:
-        """The episode in progress: a copy of the physics (model and data, so per-episode model changes such
-        as target positions are kept), the dm_env step counter, the frame stack and the task's random
-        state (see :mod:`sb3_alix.runs.run_state`). ``None`` for reach_duplo (a composer env)."""
-        if not isinstance(self._env, control.Environment):
+        """The episode in progress (:mod:`sb3_alix.envs.snapshots`): a copy of the physics (model and data,
+        so per-episode model changes such as target positions are kept), the dm_env step counter, the
+        frame stack and the task's random state. ``None`` for reach_duplo (a composer env)."""
+        if not isinstance(self._env, control.Environment) or not readable(
+            self._env, SNAPSHOT_ATTRIBUTES[control.Environment]
+        ):
             return None
         return {
             "physics": None if self._needs_reset else self._env.physics.copy(share_model=False),

@@ -1,5 +1,9 @@
 """Resumable checkpoints: everything a run needs to continue as if it had never stopped.
 
+Two tiers: the core checkpoint (this module: the model through SB3's ``save`` / ``load``, the replay
+buffer, the RNG states, the callbacks' state) and the env snapshots that the env families opt into
+(:mod:`sb3_alix.envs.snapshots`), without which a resumed run restarts its episodes.
+
 A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` (paths:
 :mod:`sb3_alix.layout`) holding
 
@@ -11,8 +15,8 @@ A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` (p
   ``frames_<first add>-<stop add>.npy`` segment files (:class:`~sb3_alix.buffers.FrameSegment`): each
   checkpoint writes one of the frames added since the previous checkpoint and hard-links the previous
   segments that still hold stored frames (a segment's disk space goes with the last checkpoint linking it);
-* ``run_state.pkl``: global RNG states, env episodes in progress, callback counters and evaluation
-  history (:mod:`sb3_alix.runs.run_state`);
+* ``run_state.pkl``: the RNG states (global and the action space's, which ``load`` reseeds), the env
+  snapshots of the training and evaluation envs, the callbacks' counters and evaluation history;
 * ``manifest.json``, written last: the step and each file's size and SHA-256.
 
 It is written to a hidden sibling folder and renamed into place, so a crash leaves either the whole
@@ -22,28 +26,40 @@ against the manifest and names the first that is missing, truncated or corrupted
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import os
 import pickle
+import random
 import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.save_util import load_from_zip_file
-from stable_baselines3.common.utils import check_for_correct_spaces
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_alix import layout
 from sb3_alix.buffers import FrameSegment, FrameStackNStepReplayBuffer, SegmentedPickle, segments_in
-from sb3_alix.runs import run_state
+from sb3_alix.envs.snapshots import env_snapshot, restore_env
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 from sb3_alix.saving import fsync
 
 FORMAT_VERSION = 2  # 1: the replay buffer pickled whole (still read)
 READ_FORMATS = (1, 2)
 MANIFEST = "manifest.json"
+# what EvalCallback keeps between evaluations (its schedule runs on n_calls)
+EVAL_CALLBACK_STATE = (
+    "evaluations_results",
+    "evaluations_timesteps",
+    "evaluations_length",
+    "evaluations_successes",
+    "best_mean_reward",
+    "last_mean_reward",
+)
 
 
 class CheckpointError(RuntimeError):
@@ -149,9 +165,9 @@ def save_checkpoint(
     elif buffer is not None:
         model.save_replay_buffer(partial / "replay_buffer.pkl")
     state = {
-        "rng": run_state.rng_state(),
-        "env": run_state.env_snapshot(model.get_env()),
-        "callbacks": run_state.callbacks_state(list(callbacks)),
+        "rng": rng_state(model),
+        "env": env_snapshot(model.get_env()),
+        "callbacks": callbacks_state(list(callbacks)),
     }
     with open(partial / "run_state.pkl", "wb") as file:
         pickle.dump(state, file, protocol=pickle.HIGHEST_PROTOCOL)
@@ -203,49 +219,88 @@ def _link_segments(
 
 
 def restore_checkpoint(
-    model: BaseAlgorithm,
     checkpoint: str | Path,
+    algo_cls: type[BaseAlgorithm],
+    env: GymEnv,
     callbacks: list[BaseCallback] | None = None,
+    *,
+    device: th.device | str = "auto",
     validated: bool = False,
-) -> dict:
-    """Load ``checkpoint`` into a freshly built ``model`` (same algorithm, hyperparameters and envs) and
-    its ``callbacks`` (the list given to :func:`save_checkpoint`; ``None``: leave callbacks alone); then
-    ``model.learn(total - model.num_timesteps, reset_num_timesteps=False)`` continues the run.
-    ``validated``: the caller has just checked the files (:func:`find_checkpoint`), skip hashing them
-    again. Returns the manifest."""
+) -> tuple[BaseAlgorithm, dict[str, Any]]:
+    """The model of ``checkpoint``, loaded by ``algo_cls.load`` on ``env`` (built as the run's) with its
+    replay buffer, and the manifest; ``env`` continues its episodes (when the checkpoint has their
+    snapshot), ``callbacks`` (the list given to :func:`save_checkpoint`; ``None``: leave callbacks alone)
+    their counters, and the RNGs their streams. Then ``model.learn(total - model.num_timesteps,
+    reset_num_timesteps=False)`` continues the run. ``validated``: the caller has just checked the files
+    (:func:`find_checkpoint`), skip hashing them again."""
     checkpoint = Path(checkpoint)
     manifest = read_manifest(checkpoint) if validated else validate(checkpoint)
-    if manifest["algorithm"] != type(model).__name__:
+    if manifest["algorithm"] != algo_cls.__name__:
         raise CheckpointError(
-            f"checkpoint {checkpoint} is of {manifest['algorithm']}, not {type(model).__name__}"
+            f"checkpoint {checkpoint} is of {manifest['algorithm']}, not {algo_cls.__name__}"
         )
-    data, params, pytorch_variables = load_from_zip_file(checkpoint / "model.zip", device=model.device)
-    check_for_correct_spaces(model.get_env(), data["observation_space"], data["action_space"])
-    # as BaseAlgorithm.load: every saved attribute (counters, schedules' progress, RNG of the action space)
-    model.__dict__.update(data)
-    model.set_parameters(params, exact_match=True, device=model.device)
-    for name, variable in (pytorch_variables or {}).items():
-        if variable is not None:
-            _recursive_getattr(model, name).data.copy_(variable.data)
+    with open(checkpoint / "run_state.pkl", "rb") as file:
+        state = pickle.load(file)
+    # without an env snapshot, learn() resets the env and the buffer closes the cut episode as truncated
+    model = algo_cls.load(checkpoint / "model.zip", env=env, device=device, force_reset=state["env"] is None)
     if (checkpoint / "replay_buffer.pkl").is_file():
         with segments_in(checkpoint):  # where the checkpoint is now (a copied run's)
             model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
-    with open(checkpoint / "run_state.pkl", "rb") as file:
-        state = pickle.load(file)
     if state["env"] is not None:
-        run_state.restore_env(model.get_env(), state["env"])
-    else:  # the env restarts its episode: learn() resets it, the buffer closes the old one as truncated
-        model._last_obs = None
+        restore_env(model.get_env(), state["env"])
     if callbacks is not None:
-        run_state.restore_callbacks(list(callbacks), state["callbacks"])
-    run_state.set_rng_state(state["rng"])
-    return manifest
+        restore_callbacks(list(callbacks), state["callbacks"])
+    set_rng_state(model, state["rng"])  # load seeded them all again (its _setup_model)
+    return model, manifest
 
 
-def _recursive_getattr(obj: Any, name: str) -> Any:
-    for part in name.split("."):
-        obj = getattr(obj, part)
-    return obj
+def rng_state(model: BaseAlgorithm) -> dict[str, Any]:
+    """The random streams a run draws from: the global ones (replay sampling, noise, augmentation) and
+    the action space's (random actions before learning starts, epsilon-greedy)."""
+    state = {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": th.get_rng_state(),
+        "action_space": model.action_space.np_random.bit_generator.state,
+    }
+    if th.cuda.is_available():
+        state["cuda"] = th.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(model: BaseAlgorithm, state: dict[str, Any]) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    th.set_rng_state(state["torch"])
+    if "action_space" in state:  # older checkpoints: the action space stays as load seeded it
+        model.action_space.np_random.bit_generator.state = state["action_space"]
+    if "cuda" in state and th.cuda.is_available():
+        th.cuda.set_rng_state_all(state["cuda"])
+
+
+def callbacks_state(callbacks: list[BaseCallback]) -> list[dict[str, Any]]:
+    """Counters of every callback (schedules run on ``n_calls``) and EvalCallback's history and env."""
+    states = []
+    for callback in callbacks:
+        state: dict[str, Any] = {"type": type(callback).__name__, "n_calls": callback.n_calls}
+        if isinstance(callback, EvalCallback):
+            state.update({key: copy.deepcopy(getattr(callback, key)) for key in EVAL_CALLBACK_STATE})
+            state["eval_env"] = env_snapshot(callback.eval_env)
+        states.append(state)
+    return states
+
+
+def restore_callbacks(callbacks: list[BaseCallback], states: list[dict[str, Any]]) -> None:
+    names = [type(callback).__name__ for callback in callbacks]
+    if names != [state["type"] for state in states]:
+        raise ValueError(f"callbacks {names} differ from the checkpoint's {[s['type'] for s in states]}")
+    for callback, state in zip(callbacks, states, strict=True):
+        callback.n_calls = state["n_calls"]
+        if isinstance(callback, EvalCallback):
+            for key in EVAL_CALLBACK_STATE:
+                setattr(callback, key, copy.deepcopy(state[key]))
+            if state["eval_env"] is not None:
+                restore_env(callback.eval_env, state["eval_env"])
 
 
 class ResumableCheckpointCallback(BaseCallback):
