@@ -112,6 +112,16 @@ def test_resumed_run_is_bitwise_equal_to_the_uninterrupted_one(agent, tmp_path):
     assert np.array_equal(evaluation.evaluations_results, evaluation2.evaluations_results)
 
 
+def test_resumed_before_learning_starts_draws_the_same_random_actions(tmp_path):
+    """SB3's ``load`` seeds the action space again; the checkpoint's RNG state is put back after it."""
+    model, _, _ = build("td3_alix", tmp_path)
+    model.learn(80, callback=ResumableCheckpointCallback(40, tmp_path, verbose=0))
+    resumed, _ = restore_checkpoint(list_checkpoints(tmp_path)[0], TD3ALIX, training_env("td3_alix"))
+    assert resumed.num_timesteps == 40 < resumed.learning_starts
+    resumed.learn(40, reset_num_timesteps=False)
+    assert np.array_equal(model.replay_buffer.actions[:80], resumed.replay_buffer.actions[:80])
+
+
 @pytest.mark.parametrize(
     "env_id,env_kwargs,steps",
     [

@@ -16,6 +16,9 @@ Common observation rule: a channel-first ``uint8`` stack of the last ``frame_sta
 frame last (channels ``[-C:]``); after ``reset`` every slot holds the first frame. Episodes end by
 truncation (``truncated=True, terminated=False``) at the env's own time limit, which
 ``env.spec.max_episode_steps`` reports; no ``TimeLimit`` wrapper is added.
+
+All of them take part in env snapshots (:mod:`sb3_alix.envs.snapshots`, but ``dmc-reach-duplo``): a run
+resumed from a checkpoint continues their episodes in progress.
 """
 
 from __future__ import annotations
