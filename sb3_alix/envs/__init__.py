@@ -17,7 +17,7 @@ frame last (channels ``[-C:]``); after ``reset`` every slot holds the first fram
 truncation (``truncated=True, terminated=False``) at the env's own time limit, which
 ``env.spec.max_episode_steps`` reports; no ``TimeLimit`` wrapper is added.
 
-All of them take part in env snapshots (:mod:`sb3_alix.envs.snapshots`, but ``dmc-reach-duplo``): a run
+All of them but ``dmc-reach-duplo`` take part in env snapshots (:mod:`sb3_alix.envs.snapshots`): a run
 resumed from a checkpoint continues their episodes in progress.
 """
 
