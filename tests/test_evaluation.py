@@ -6,11 +6,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
-from sb3_alix.envs.registration import ATARI100K_GAMES, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
-from sb3_alix.evaluation import aggregates
+from sb3_alix.envs.fixtures import REFERENCE_RETURNS
+from sb3_alix.envs.registration import ATARI100K_GAMES, FIXTURE_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
+from sb3_alix.evaluation import aggregates, suites
 from sb3_alix.evaluation.atari_scores import (
     PAPER_ATARI_SCORES,
     PAPER_HNS_MEAN_MEDIAN,
@@ -19,7 +21,8 @@ from sb3_alix.evaluation.atari_scores import (
     human_normalized,
 )
 from sb3_alix.evaluation.reference_dmc import ALGORITHMS, PAPER_DMC_RESULTS
-from sb3_alix.evaluation.report import Run, main, write_report
+from sb3_alix.evaluation.report import ReportOptions, Run, main
+from sb3_alix.evaluation.suites import suite_of
 from sb3_alix.layout import MARKER
 
 # tab:dmc_perf's printed "Average score" rows: suite -> checkpoint (frames) -> algorithm -> average
@@ -110,6 +113,52 @@ def test_wilcoxon_by_hand() -> None:
     assert stat == 4.0 and p == pytest.approx(14 / 32)
     with pytest.raises(ValueError, match="equal shapes"):
         aggregates.wilcoxon_test(np.zeros((2, 2)), np.zeros((1, 2)))
+
+
+def test_bootstrap_intervals_are_seeded() -> None:
+    """rliable resamples from numpy's global generator: equal seeds give equal CIs whatever its state,
+    and the global state is left as it was."""
+    rng = np.random.default_rng(3)
+    scores = {"a": rng.random((3, 4)), "b": rng.random((3, 4))}
+
+    def intervals(global_seed: int) -> tuple:
+        np.random.seed(global_seed)
+        before = np.random.get_state()[1].copy()
+        res = aggregates.aggregate_intervals(scores, reps=50, seed=1)
+        poi = aggregates.probability_of_improvement(scores["a"], scores["b"], reps=50, seed=1)
+        _, cis = aggregates.performance_profiles(scores, [0.25, 0.5, 0.75], reps=50, seed=1)
+        assert np.array_equal(np.random.get_state()[1], before)
+        return res, poi, cis["a"].tolist()
+
+    assert intervals(0) == intervals(1)
+
+
+@pytest.mark.parametrize("env_id", FIXTURE_TASKS)
+def test_fixture_reference_returns_are_measured(env_id: str) -> None:
+    """The fixture module's REFERENCE_RETURNS (the report's reference columns) are what its protocol measures."""
+    env = gym.make(env_id)
+    env.action_space.seed(0)
+    for policy, (mean, std) in REFERENCE_RETURNS[env_id].items():
+        returns = []
+        for seed in range(200):
+            _, info = env.reset(seed=seed)
+            total, done = 0.0, False
+            while not done:
+                scripted = env.unwrapped.scripted_action(info["state"])
+                _, reward, terminated, truncated, info = env.step(
+                    scripted if policy == "scripted" else env.action_space.sample()
+                )
+                total, done = total + reward, terminated or truncated
+            returns.append(total)
+        assert (round(np.mean(returns), 1), round(np.std(returns), 1)) == (mean, std), policy
+
+
+def test_suites_read_frames_per_step_from_the_envs() -> None:
+    assert suite_of("dmc-cheetah-run").action_repeat() == gym.make("dmc-cheetah-run").unwrapped.action_repeat
+    atari = gym.make("atari100k-pong")
+    assert suite_of("atari100k-pong").action_repeat() == atari.get_wrapper_attr("frame_skip")
+    ids = ("dmc-reach-duplo", "atari100k-ms-pacman", "pixel-reach")
+    assert [suite_of(env) for env in ids] == [suites.DMC, suites.ATARI, suites.FIXTURES]
 
 
 def test_run_value_at_checkpoint() -> None:
@@ -209,6 +258,30 @@ def test_report_over_sweep_layout_on_fixture(tmp_path: Path) -> None:
     assert "`td3_noaug` / `pixel-reach` seed 1: no sweep completion marker" in missing
 
 
+def test_report_over_dmc_tasks_and_a_fixture(tmp_path: Path) -> None:
+    """Two suites in one report: each its action repeat, block, reference columns and maximum return."""
+    logs = tmp_path / "logs"
+    _write_run(
+        logs / "td3_alix" / "dmc-cheetah-run_1", np.array([0, 100, 150]), 500.0, np.random.default_rng(4)
+    )
+    fixture = logs / "td3_alix" / "pixel-reach_1"
+    fixture.mkdir()
+    np.savez(fixture / "evaluations.npz", timesteps=np.array([100, 300]), results=np.full((2, 1), 25.0),
+             ep_lengths=np.full((2, 1), 50))  # fmt: skip
+    text = main(["--log-folder", str(logs), "--algos", "td3_alix", "--envs", "dmc-cheetah-run", "pixel-reach",
+                 "--out", str(tmp_path / "r"), "--reps", "20", "--checkpoints", "200", "300"]).read_text()  # fmt: skip
+    assert text.startswith("# Evaluation report\n")
+    assert "frames = agent steps x the action repeat (2 on DMC, 1 on the fixtures)." in text
+    assert "paper cells are table `tab:dmc_perf` (10 seeds). Fixture tasks have no paper numbers" in text
+    assert "### Custom tasks, 300 frames" in text and "### Fixture tasks, 300 frames" in text
+    assert "| pixel-reach | 11 ± 8 | 48 ± 2 | 25 ± 0 |" in text
+    assert (
+        "Normalised score = return / maximum return (1000 on DMC, 50 on the fixtures) over all 2 tasks"
+        in text
+    )
+    assert "### Stage 2 (300 frames on custom tasks, 300 frames on fixture tasks)" in text
+
+
 def _refused(argv: list[str], capsys) -> str:
     """The report's command line on ``argv`` must exit 2 with one line on stderr; returns that line."""
     with pytest.raises(SystemExit) as exited:
@@ -237,22 +310,22 @@ def test_report_refuses_unreadable_runs_before_writing(tmp_path: Path, capsys) -
 @pytest.mark.parametrize(
     ("args", "expected"),
     [
-        (["--log-folder", "{tmp}/lgos"], "--log-folder {tmp}/lgos: no such folder; allowed: train.py's log"),
-        (["--log-folder", "{tmp}/logs/td3_alix"], "--log-folder {tmp}/logs/td3_alix: no evaluations of td3_alix on dmc-cheetah-run in it; allowed: train.py's log folder"),
-        (["--envs", "dmc-walker-run"], "--log-folder {tmp}/logs: no evaluations of td3_alix on dmc-walker-run in it"),
-        (["--out", "{tmp}/logs/td3_alix/dmc-cheetah-run_1/evaluations.npz"], "--out {tmp}/logs/td3_alix/dmc-cheetah-run_1/evaluations.npz: is a file; allowed: a folder"),
+        (["--log-folder", "{tmp}/lgos"], "--log-folder = {tmp}/lgos: no such folder; allowed: train.py's log"),
+        (["--log-folder", "{tmp}/logs/td3_alix"], "--log-folder = {tmp}/logs/td3_alix: no evaluations of td3_alix on dmc-cheetah-run in it; allowed: train.py's log folder"),
+        (["--envs", "dmc-walker-run"], "--log-folder = {tmp}/logs: no evaluations of td3_alix on dmc-walker-run in it"),
+        (["--out", "{tmp}/logs/td3_alix/dmc-cheetah-run_1/evaluations.npz"], "--out = {tmp}/logs/td3_alix/dmc-cheetah-run_1/evaluations.npz: is a file; allowed: a folder"),
         (["--algos", "td3_alx"], "--algos: unknown algorithm 'td3_alx'; valid: td3_alix, td3_lix,"),
-        (["--algos", "td3_alix", "td3_alix"], "--algos td3_alix td3_alix: td3_alix given twice; each must be distinct"),
+        (["--algos", "td3_alix", "td3_alix"], "--algos = td3_alix td3_alix: td3_alix given twice; each must be distinct"),
         (["--envs", "dmc-cheetah-rn"], "--envs: unknown environment id 'dmc-cheetah-rn'; closest valid ids: dmc-cheetah-run"),
         (["--envs", "CartPole-v1"], "--envs: the report normalises DMC returns"),
         (["--envs", "atari100k-pong", "dmc-cheetah-run"], "--envs: one report normalises one kind of score: Atari games ['atari100k-pong']"),
-        (["--reps", "0"], "--reps 0: must be an int >= 1 (bootstrap resamples)"),
-        (["--reps", "2.5"], "argument --reps: invalid int value: '2.5'"),
-        (["--seed", "-1"], "--seed -1: must be an int in [0, "),
-        (["--action-repeat", "0"], "--action-repeat 0: must be an int >= 1"),
-        (["--checkpoints", "0"], "--checkpoints 0: must be an int > 0 (frames)"),
-        (["--checkpoints", "1e3", "1500.5"], "--checkpoints 1500.5: must be an int > 0 (frames)"),
-        (["--checkpoints", "2e3", "2000"], "--checkpoints 2000 2000: must be distinct"),
+        (["--reps", "0"], "--reps = 0: must be >= 1 (an int)"),
+        (["--reps", "2.5"], "argument --reps: '2.5' is not an int"),
+        (["--seed", "-1"], "--seed = -1: must be in [0, "),
+        (["--action-repeat", "0"], "--action-repeat = 0: must be >= 1 (an int)"),
+        (["--checkpoints", "0"], "--checkpoints: frames = 0: must be > 0 (an int)"),
+        (["--checkpoints", "1e3", "1500.5"], "--checkpoints: frames = 1500.5: must be an int > 0"),
+        (["--checkpoints", "2e3", "2000"], "--checkpoints = 2000 2000: 2000 given twice; each must be distinct"),
         (["--checkpoints", "3M"], "argument --checkpoints: '3M' is not a number of frames"),
     ],
 )  # fmt: skip
@@ -290,14 +363,38 @@ def test_report_command_exits_2_on_a_mistyped_env(tmp_path: Path) -> None:
     assert _files(tmp_path) == [tmp_path / "logs"]
 
 
-def test_write_report_refuses_bad_inputs_from_python(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match=r"--reps 0: must be an int >= 1"):
-        write_report(tmp_path, ["td3_alix"], ["dmc-cheetah-run"], tmp_path / "r", reps=0)
-    with pytest.raises(ValueError, match=r"--algos 'td3_alix': must be one or more names"):
-        write_report(tmp_path, "td3_alix", ["dmc-cheetah-run"], tmp_path / "r")
-    with pytest.raises(ValueError, match=r"--checkpoints True: must be an int > 0"):
-        write_report(tmp_path, ["td3_alix"], ["dmc-cheetah-run"], tmp_path / "r", checkpoints=[True])
+def test_report_options_refuse_bad_inputs_from_python(tmp_path: Path) -> None:
+    """ReportOptions made in Python check what the command line checks, in the same words."""
+    base = {
+        "log_folder": tmp_path,
+        "algos": ("td3_alix",),
+        "envs": ("dmc-cheetah-run",),
+        "out": tmp_path / "r",
+    }
+    with pytest.raises(ValueError, match=r"^--reps = 0: must be >= 1 \(an int\)$"):
+        ReportOptions(**base, reps=0)
+    with pytest.raises(ValueError, match=r"^--algos = 'td3_alix': must be one or more names$"):
+        ReportOptions(**base | {"algos": "td3_alix"})
+    with pytest.raises(ValueError, match=r"^--checkpoints: frames = True: must be an int > 0$"):
+        ReportOptions(**base, checkpoints=(True,))
+    with pytest.raises(ValueError, match=r"^--log-folder = 'logs': must be Path$"):
+        ReportOptions(**base | {"log_folder": "logs"})
     assert not (tmp_path / "r").exists()
+
+
+def test_report_help_shows_every_default(capsys) -> None:
+    with pytest.raises(SystemExit) as exited:
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert exited.value.code == 0
+    for shown in (
+        "(required)",
+        "(default: report)",
+        "(default: 2000)",
+        "(default: None)",
+        "humanoid-run)",
+    ):
+        assert shown in text, shown
 
 
 def _write_atari_run(folder: Path, score: float) -> None:

@@ -21,6 +21,17 @@ from sb3_alix.envs.registration import SelfTruncatingMixin
 DISCRETE_MOVES = np.array([[0, 0], [0, 1], [0, -1], [-1, 0], [1, 0]], dtype=np.float64)
 LUMA = np.array([0.299, 0.587, 0.114])
 
+ACTION_REPEAT = 1
+"""Frames per agent step: every step draws one frame."""
+
+REFERENCE_RETURNS: dict[str, dict[str, tuple[float, float]]] = {
+    "pixel-reach": {"random": (11.3, 8.0), "scripted": (47.6, 1.7)},
+    "pixel-reach-discrete": {"random": (10.5, 7.5), "scripted": (41.6, 2.8)},
+}
+"""Measured returns per env id and reference policy, ``(mean, std)`` over 200 episodes at the default
+env kwargs: ``reset(seed=s)`` for ``s`` in 0-199, the action space seeded 0 once; ``random``: uniform
+random actions, ``scripted``: :meth:`PixelReachEnv.scripted_action`."""
+
 
 class PixelReachEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     """Reach a random goal from pixels (ids ``pixel-reach`` and ``pixel-reach-discrete``).
@@ -36,10 +47,9 @@ class PixelReachEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, n
       float32.
     * seeding: ``reset(seed=s)`` reseeds the start and goal sampler; ``reset()`` continues it.
 
-    Measured returns (defaults, 50 steps; mean +- std over 200 episodes, seeds 0-199): uniform
-    random actions 11.3 +- 8.0 (continuous) and 10.5 +- 7.5 (discrete); :meth:`scripted_action`
-    (greedy on the true state) 47.6 +- 1.7 (continuous) and 41.6 +- 2.8 (discrete, which can only
-    get within 0.11 of the goal). The maximum is 50.
+    Measured returns of uniform random actions and of :meth:`scripted_action` (greedy on the true
+    state; the discrete agent can only get within 0.11 of the goal): :data:`REFERENCE_RETURNS`. The
+    maximum is ``episode_length`` (50).
 
     :param discrete: 5 discrete actions instead of a 2-d continuous action.
     :param image_size: frame height and width (the DrQ-v2 encoder needs >= 15; 84 for DMC shapes).

@@ -8,8 +8,8 @@ signed-rank test is the paper's significance test between A-LIX and DrQ-v2.
 
 from __future__ import annotations
 
-import warnings
-from collections.abc import Callable, Mapping, Sequence
+import contextlib
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,19 +36,23 @@ def _check_matrix(name: str, scores: np.ndarray) -> np.ndarray:
     return scores
 
 
+@contextlib.contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """numpy's global generator seeded with ``seed``, then restored: rliable's bootstraps draw their
+    resamples from it (``np.random.choice``), not from the ``random_state`` they are given."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def _interval_estimates(
     score_dict: Mapping, func: Callable[..., np.ndarray], reps: int, confidence: float, seed: int
 ) -> tuple[dict, dict]:
-    """``rly.get_interval_estimates`` with a seeded generator (silencing arch's ``random_state`` notice)."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
-        return rly.get_interval_estimates(
-            score_dict,
-            func,
-            reps=reps,
-            confidence_interval_size=confidence,
-            random_state=np.random.RandomState(seed),
-        )
+    with _seeded(seed):
+        return rly.get_interval_estimates(score_dict, func, reps=reps, confidence_interval_size=confidence)
 
 
 def _aggregate_vector(scores: np.ndarray) -> np.ndarray:
@@ -92,14 +96,15 @@ def probability_of_improvement(
 
 
 def performance_profiles(
-    score_dict: Mapping[str, np.ndarray], taus: Sequence[float] | np.ndarray, reps: int = 2000
+    score_dict: Mapping[str, np.ndarray], taus: Sequence[float] | np.ndarray, reps: int = 2000, seed: int = 0
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Fraction of runs scoring above each ``tau`` (score distribution) with stratified bootstrap CIs.
 
     Returns ``(profiles, cis)``: ``profiles[algo]`` has shape ``(len(taus),)``, ``cis[algo]`` ``(2, len(taus))``.
     """
     checked = {algo: _check_matrix(algo, s) for algo, s in score_dict.items()}
-    return rly.create_performance_profile(checked, np.asarray(taus, dtype=np.float64), reps=reps)
+    with _seeded(seed):
+        return rly.create_performance_profile(checked, np.asarray(taus, dtype=np.float64), reps=reps)
 
 
 def wilcoxon_test(scores_x: np.ndarray, scores_y: np.ndarray) -> tuple[float, float]:

@@ -7,51 +7,38 @@ Usage::
 
 Runs are read from rl-zoo3's ``<log-folder>/<algo>/<env>_<N>/evaluations.npz`` (run id ``N``) or from
 a sweep's ``<log-folder>/<algo>/<env>/seed_<S>/<algo>/<env>_<N>/evaluations.npz`` (run id = seed ``S``,
-:mod:`sb3_alix.runs.sweep`); ``EvalCallback`` writes ``timesteps`` in agent steps and ``results`` of shape
+:mod:`sb3_alix.layout`); ``EvalCallback`` writes ``timesteps`` in agent steps and ``results`` of shape
 ``(n_evals, n_episodes)``. Envs: ``dmc-*``, the fixtures, or ``atari100k-*`` games (not mixed with
-the others; normalisation: :mod:`sb3_alix.evaluation.score_ranges`). Checkpoints are in environment
+the others), each of a suite (:mod:`sb3_alix.evaluation.suites`). Checkpoints are in environment
 frames = agent steps x action repeat. A run's value at a checkpoint is the mean return of its last
 evaluation at or before the checkpoint; a run whose last evaluation lies before the checkpoint has no
 value there and is listed under "Missing / partial runs" instead of being averaged.
 
-Every input is checked before anything is read or written: a bad one exits 2 with one line naming the
-option, the value and what is allowed (:func:`check_inputs`), and no ``--out`` folder is made.
+``report.md`` is the :data:`SECTIONS` in order, each a function of the :class:`Report` returning its
+lines (and writing its plots). Every option is checked before anything is read or written
+(:class:`ReportOptions`): a bad one exits 2 with one line, and no ``--out`` folder is made.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
+from rliable import plot_utils
 
 from sb3_alix.algorithms import check_algo
-from sb3_alix.arguments import AT_LEAST_1, POSITIVE, Bounds
-from sb3_alix.commands import SEED_BOUNDS, OneLineParser
-from sb3_alix.envs.atari import ACTION_REPEAT as ATARI_ACTION_REPEAT
-from sb3_alix.envs.registration import EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS, check_env_id
+from sb3_alix.arguments import AT_LEAST_1, POSITIVE, check_value
+from sb3_alix.commands import SEED_BOUNDS, check_options, option, parse_options, parser_for, run_command
+from sb3_alix.envs.registration import PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS, check_env_id
 from sb3_alix.evaluation import aggregates, score_ranges
-from sb3_alix.evaluation.atari_scores import (
-    PAPER_ATARI_SCORES,
-    PAPER_HNS_MEAN_MEDIAN,
-    RANDOM_HUMAN_SCORES,
-    canonical_game,
-    hns_mean_median,
-)
-from sb3_alix.evaluation.reference_dmc import (
-    ALGORITHMS,
-    HARD_CHECKPOINTS,
-    MEDIUM_CHECKPOINTS,
-    PAPER_DMC_RESULTS,
-    PAPER_WILCOXON_P_VALUES,
-)
-from sb3_alix.evaluation.score_ranges import FIXTURE_REFERENCES, REFERENCE_POLICIES, is_atari, is_fixture
+from sb3_alix.evaluation.suites import SUITES, Suite, Table, format_frames, suite_of
 from sb3_alix.layout import EVALUATIONS, MARKER, run_number, seed_folders, zoo_run_dirs
 
 matplotlib.use("Agg")
@@ -61,21 +48,78 @@ LOG_FOLDERS = (
     "train.py's log folder (-f; runs in <algo>/<env>_<N>/) or a sweep's --out (<algo>/<env>/seed_<S>/)"
 )
 
-DMC_ACTION_REPEAT = 2
-FIXTURE_ACTION_REPEAT = 1
-EASY_CHECKPOINTS = (500_000, 1_000_000)
-"""The easy tasks are not in the paper: DrQ-v2's budget of 1M frames (zoo_configs: 500k agent steps)."""
-ATARI_CHECKPOINTS = (400_000,)
-"""Atari 100k: the paper reports the final scores only, after 100k agent steps = 400k frames."""
-GROUP_TITLES = {
-    "medium": "medium tasks",
-    "hard": "hard tasks",
-    "easy": "easy tasks",
-    "other": "other DMC tasks",
-    "custom": "custom tasks",
-    "fixture": "fixture tasks",
-    "atari": "Atari 100k games",
-}
+
+def _frames(text: str) -> int | float:
+    """``1e5`` -> 100000; a fraction stays a float (refused by :class:`ReportOptions`)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of frames") from None
+    return int(value) if value.is_integer() else value
+
+
+def _check_several(flag: str, values: Sequence, what: str, check: Callable[[Any], object]) -> None:
+    """One or more distinct values, each passing ``check`` (its error prefixed with ``flag``)."""
+    if isinstance(values, str) or not isinstance(values, Sequence) or not values:
+        raise ValueError(f"{flag} = {values!r}: must be one or more {what}")
+    for value in values:
+        try:
+            check(value)
+        except ValueError as error:
+            raise ValueError(f"{flag}: {error}") from None
+    repeated = sorted({str(value) for value in values if list(values).count(value) > 1})
+    if repeated:
+        shown = " ".join(map(str, values))
+        raise ValueError(f"{flag} = {shown}: {', '.join(repeated)} given twice; each must be distinct")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReportOptions:
+    """The report's options, checked when made (one ValueError line naming the option, its value and what
+    is allowed); nothing is read but the paths' existence."""
+
+    log_folder: Path = option(help=LOG_FOLDERS)
+    algos: tuple[str, ...] = option(help="algorithm keys, e.g. td3_alix drqv2", metavar="ALGO")
+    envs: tuple[str, ...] = option(
+        (*PAPER_MEDIUM_TASKS, *PAPER_HARD_TASKS),
+        help="env ids: dmc-*, the fixtures, or atari100k-<game> (Atari games are reported apart)",
+        metavar="ENV",
+    )
+    out: Path = option(Path("report"), help="folder of report.md and its plots (made if missing)")
+    checkpoints: tuple[int, ...] | None = option(
+        None, help="frames for every env, e.g. 1e5 2e5; None: each suite's", metavar="FRAMES", convert=_frames
+    )
+    action_repeat: int | None = option(
+        None,
+        bounds=AT_LEAST_1,
+        help="frames per agent step for every env; None: each env's own (its suite reads it)",
+    )
+    reps: int = option(2000, bounds=AT_LEAST_1, help="bootstrap resamples")
+    seed: int = option(0, bounds=SEED_BOUNDS, help="seed of every bootstrap CI")
+
+    def __post_init__(self) -> None:
+        check_options(ReportOptions, vars(self))  # a command line's were checked when parsed; Python's here
+        if not self.log_folder.is_dir():
+            raise ValueError(f"--log-folder = {self.log_folder}: no such folder; allowed: {LOG_FOLDERS}")
+        if self.out.exists() and not self.out.is_dir():
+            raise ValueError(f"--out = {self.out}: is a file; allowed: a folder (made if missing)")
+        _check_several("--algos", self.algos, "names", check_algo)
+        _check_several("--envs", self.envs, "names", check_env_id)
+        try:
+            score_ranges.check_supported(list(self.envs))
+        except ValueError as error:
+            raise ValueError(f"--envs: {error}") from None
+        if self.checkpoints is not None:
+            _check_several(
+                "--checkpoints",
+                self.checkpoints,
+                "frame counts",
+                lambda f: check_value("frames", f, int, POSITIVE),
+            )
+
+    def action_repeat_of(self, suite: Suite) -> int:
+        """``--action-repeat`` if given, else the suite's."""
+        return suite.action_repeat() if self.action_repeat is None else self.action_repeat
 
 
 @dataclass(frozen=True)
@@ -94,49 +138,6 @@ class Run:
         if self.frames.size == 0 or self.frames[-1] < checkpoint:
             return None
         return float(self.returns[np.searchsorted(self.frames, checkpoint, side="right") - 1])
-
-
-def default_checkpoints(env: str) -> tuple[int, ...]:
-    """Checkpoints (frames) of ``env``: the paper's (hard tasks 15M/30M, Atari 400k, other DMC tasks
-    1.5M/3M), the easy tasks' 0.5M/1M."""
-    if is_atari(env):
-        return ATARI_CHECKPOINTS
-    if env in PAPER_HARD_TASKS:
-        return HARD_CHECKPOINTS
-    return EASY_CHECKPOINTS if env in EASY_TASKS else MEDIUM_CHECKPOINTS
-
-
-def fixture_checkpoints(env: str, runs: Sequence[Run]) -> tuple[int, int]:
-    """Fixtures have no paper budget: 50% and 100% of the longest run's last evaluation (frames)."""
-    last = max((int(run.frames[-1]) for run in runs if run.frames.size), default=0)
-    if last <= 0:
-        raise ValueError(f"no evaluations of {env} to take its default checkpoints from; pass --checkpoints")
-    return max(1, last // 2), last
-
-
-def task_group(env: str, custom: bool) -> str:
-    """Table block of ``env`` (a key of :data:`GROUP_TITLES`): ``fixture``, ``atari``, else the DMC
-    ``medium`` / ``hard`` / ``easy`` / ``other`` split, or ``custom`` for custom checkpoints."""
-    if is_fixture(env):
-        return "fixture"
-    if is_atari(env):
-        return "atari"
-    if custom:
-        return "custom"
-    if env in PAPER_HARD_TASKS:
-        return "hard"
-    if env in PAPER_MEDIUM_TASKS:
-        return "medium"
-    return "easy" if env in EASY_TASKS else "other"
-
-
-def action_repeat_of(env: str, override: int | None) -> int:
-    """``override`` if given, else 2 on DMC, 4 on Atari and 1 on the fixtures (one frame per step)."""
-    if override is not None:
-        return override
-    if is_atari(env):
-        return ATARI_ACTION_REPEAT
-    return FIXTURE_ACTION_REPEAT if is_fixture(env) else DMC_ACTION_REPEAT
 
 
 def load_run(
@@ -194,31 +195,26 @@ def run_folders(log_folder: Path, algo: str, env: str) -> tuple[list[tuple[int, 
     return found, notes
 
 
-def load_runs(
-    log_folder: Path, algos: Sequence[str], envs: Sequence[str], action_repeat: int | None = None
-) -> tuple[dict[tuple[str, str], list[Run]], list[str]]:
-    """All runs per ``(algo, env)`` sorted by run id, and notes on run folders without evaluations.
-
-    ``action_repeat``: for every env; by default per env (:func:`action_repeat_of`).
-    """
+def load_runs(options: ReportOptions) -> tuple[dict[tuple[str, str], list[Run]], list[str]]:
+    """All runs per ``(algo, env)`` sorted by run id, and notes on run folders without evaluations."""
     runs: dict[tuple[str, str], list[Run]] = {}
     notes: list[str] = []
-    for algo in algos:
-        for env in envs:
+    for algo in options.algos:
+        for env in options.envs:
+            suite = suite_of(env)
             found: list[Run] = []
-            folders, folder_notes = run_folders(log_folder, algo, env)
+            folders, folder_notes = run_folders(options.log_folder, algo, env)
             notes += folder_notes
-            length = score_ranges.FIXTURE_EPISODE_LENGTH if is_fixture(env) else None
             without: list[tuple[int, Path]] = []
             for run_id, folder in folders:
                 npz = folder / EVALUATIONS
                 if not npz.is_file():
                     without.append((run_id, folder))
                     continue
-                repeat = action_repeat_of(env, action_repeat)
-                found.append(load_run(algo, env, run_id, npz, repeat, length))
+                repeat = options.action_repeat_of(suite)
+                found.append(load_run(algo, env, run_id, npz, repeat, suite.episode_length))
             if not folders:
-                notes.append(f"`{algo}` / `{env}`: no runs under `{log_folder / algo}`.")
+                notes.append(f"`{algo}` / `{env}`: no runs under `{options.log_folder / algo}`.")
             elif without:  # one note per algorithm and env, naming every run folder without evaluations
                 listed = ", ".join(f"run {run_id} (`{folder}`)" for run_id, folder in without)
                 consequence = "no runs to report" if not found else "those are left out"
@@ -230,35 +226,25 @@ def load_runs(
     return runs, notes
 
 
-def format_frames(frames: int) -> str:
-    """``1500000 -> '1.5M'``, ``20000 -> '20k'``."""
-    if frames >= 1_000_000:
-        return f"{frames / 1_000_000:g}M"
-    return f"{frames / 1_000:g}k" if frames >= 1_000 else str(frames)
-
-
 class Report:
-    """Per-checkpoint values of every run plus the bookkeeping of what is missing."""
+    """The runs at their checkpoints, what is missing, and the options; the sections' one input."""
 
     def __init__(
-        self,
-        runs: dict[tuple[str, str], list[Run]],
-        algos: Sequence[str],
-        envs: Sequence[str],
-        checkpoints: Sequence[int] | None,
+        self, options: ReportOptions, runs: dict[tuple[str, str], list[Run]], notes: list[str]
     ) -> None:
-        self.runs, self.algos, self.envs = runs, list(algos), list(envs)
-        self.custom = checkpoints is not None
+        self.options, self.runs = options, runs
+        self.algos, self.envs = list(options.algos), list(options.envs)
+        self.custom = options.checkpoints is not None
+        self.suites = [suite for suite in SUITES if any(env in suite.envs for env in self.envs)]
+        custom = None if options.checkpoints is None else tuple(sorted(options.checkpoints))
         self.checkpoints: dict[str, tuple[int, ...]] = {}
-        for env in envs:
-            if checkpoints is not None:
-                self.checkpoints[env] = tuple(sorted(checkpoints))
-            elif is_fixture(env):
-                self.checkpoints[env] = fixture_checkpoints(env, [r for a in algos for r in runs[(a, env)]])
-            else:
-                self.checkpoints[env] = default_checkpoints(env)
+        for env in self.envs:
+            last = max(
+                (int(r.frames[-1]) for a in self.algos for r in runs[(a, env)] if r.frames.size), default=0
+            )
+            self.checkpoints[env] = custom or suite_of(env).checkpoints(env, last)
         self.n_stages = len(next(iter(self.checkpoints.values())))
-        self.missing: list[str] = []
+        self.missing = list(notes)
         max_seeds = max((len(r) for r in runs.values()), default=0)
         for (algo, env), env_runs in runs.items():
             for run in env_runs:
@@ -278,33 +264,26 @@ class Report:
 
     def values(self, algo: str, env: str, checkpoint: int) -> dict[int, float]:
         """``run_id -> return`` of the runs of ``algo`` on ``env`` that reach ``checkpoint`` frames."""
-        out = {}
-        for run in self.runs[(algo, env)]:
-            value = run.value_at(checkpoint)
-            if value is not None:
-                out[run.run_id] = value
-        return out
+        values = {run.run_id: run.value_at(checkpoint) for run in self.runs[(algo, env)]}
+        return {run_id: value for run_id, value in values.items() if value is not None}
 
-    def groups(self) -> dict[str, list[str]]:
-        """Table blocks (keys of :data:`GROUP_TITLES`) with their envs, in command-line order."""
+    def blocks(self) -> dict[str, list[str]]:
+        """Table blocks (their titles, :attr:`Suite.block`) with their envs, in command-line order."""
         out: dict[str, list[str]] = {}
         for env in self.envs:
-            out.setdefault(task_group(env, self.custom), []).append(env)
+            out.setdefault(suite_of(env).block(env, self.custom), []).append(env)
         return out
 
     def our_cells(
-        self, env: str, checkpoint: int, scale=None, digits: int = 0
+        self, env: str, checkpoint: int, normalised: bool, digits: int
     ) -> tuple[list[str], dict[str, float | None], dict[str, bool]]:
         """Our algorithms' cells (mean ± std over runs, † when runs are missing), their means (``None``:
-        no value) and whether runs are missing, per algorithm.
-
-        ``scale``: a map applied to each run's value first (Atari: to human-normalised scores).
-        """
+        no value) and whether runs are missing, per algorithm; ``normalised``: of normalised scores."""
         cells, means, partial = [], {}, {}
         for algo in self.algos:
             vals = list(self.values(algo, env, checkpoint).values())
-            if scale is not None:
-                vals = [float(scale(v)) for v in vals]
+            if normalised:
+                vals = [float(score_ranges.normalise(env, v)) for v in vals]
             means[algo] = float(np.mean(vals)) if vals else None
             n_runs = len(self.runs[(algo, env)])
             partial[algo] = len(vals) < n_runs
@@ -312,115 +291,37 @@ class Report:
             cells.append(cell + (f" ({len(vals)}/{n_runs} runs) †" if partial[algo] else ""))
         return cells, means, partial
 
-    def atari_tables(self, envs: list[str], checkpoint_index: int) -> list[str]:
-        """Two markdown tables: raw scores beside the paper's Random, Human, DER and A-LIX columns, then
-        human-normalised scores beside the paper's, with mean and median rows over the games shown."""
-        refs = list(PAPER_ATARI_SCORES)
-        final = format_frames(ATARI_CHECKPOINTS[-1])
-        ours = [f"{a} (ours)" for a in self.algos]
-        header = ["Random", "Human", *(f"{r} (paper, {final} frames)" for r in refs), *ours]
-        scores = ["| Game | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
-        header = [*(f"{r} (paper)" for r in refs), *ours]
-        hns = ["| Game | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
-        games = [canonical_game(env) for env in envs]
-        our_hns: dict[str, list[float | None]] = {a: [] for a in self.algos}
-        partial = {a: False for a in self.algos}
-        for env, game in zip(envs, games, strict=True):
-            checkpoint = self.checkpoints[env][checkpoint_index]
-            paper = [PAPER_ATARI_SCORES[r][game] for r in refs]
-            raw, _, _ = self.our_cells(env, checkpoint, digits=1)
-            scores.append(
-                f"| {env} | "
-                + " | ".join(f"{v:g}" for v in (*RANDOM_HUMAN_SCORES[game], *paper))
-                + " | "
-                + " | ".join(raw)
-                + " |"
-            )
-            normalised, means, missing = self.our_cells(
-                env, checkpoint, lambda v, e=env: score_ranges.normalise(e, v), digits=3
-            )
+    @cached_property
+    def stages(self) -> list[tuple[dict[str, np.ndarray], dict[str, list[int]], list[str]]]:
+        """Per stage: normalised ``(n_runs, n_tasks)`` matrices per algo from the run ids with a value on
+        every env, those ids, and notes on the runs left out."""
+        out = []
+        for stage in range(self.n_stages):
+            scores, ids, notes = {}, {}, []
             for algo in self.algos:
-                our_hns[algo].append(means[algo])
-                partial[algo] |= missing[algo]
-            paper_hns = [f"{float(score_ranges.normalise(env, v)):.3f}" for v in paper]
-            hns.append(f"| {env} | " + " | ".join(paper_hns + normalised) + " |")
-        paper_stats = [hns_mean_median({g: PAPER_ATARI_SCORES[r][g] for g in games}) for r in refs]
-        for i, (row, stat) in enumerate((("Mean", np.mean), ("Median", np.median))):
-            cells = [f"{mean_median[i]:.3f}" for mean_median in paper_stats]
-            for algo in self.algos:
-                values = our_hns[algo]
-                cells.append("n/a" if any(v is None for v in values) else f"{stat(values):.3f}")
-                cells[-1] += " †" if partial[algo] and cells[-1] != "n/a" else ""
-            hns.append(f"| **{row}** | " + " | ".join(cells) + " |")
-        return ["Scores:", "", *scores, "", "Human-normalised scores:", "", *hns]
-
-    def task_table(self, envs: list[str], checkpoint_index: int) -> list[str]:
-        """Markdown table: rows tasks, columns the references then our algorithms, plus an average row.
-
-        References: the paper's baselines on DMC, the random and scripted policies on the fixtures;
-        Atari games get :meth:`atari_tables`.
-        """
-        if is_atari(envs[0]):
-            return self.atari_tables(envs, checkpoint_index)
-        fixture = is_fixture(envs[0])
-        refs = REFERENCE_POLICIES if fixture else ALGORITHMS
-        header = [f"{r} policy" if fixture else f"{r} (paper)" for r in refs]
-        header += [f"{a} (ours)" for a in self.algos]
-        ckpts = {env: self.checkpoints[env][checkpoint_index] for env in envs}
-        lines = ["| Task | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
-        ref_means: dict[str, list[float | None]] = {r: [] for r in refs}
-        our_means: dict[str, list[float | None]] = {a: [] for a in self.algos}
-        partial = {a: False for a in self.algos}
-        for env in envs:
-            cells = []
-            for ref in refs:
-                if fixture:
-                    entry = FIXTURE_REFERENCES[env][ref]
-                else:
-                    entry = PAPER_DMC_RESULTS[ref].get(env, {}).get(ckpts[env])
-                ref_means[ref].append(None if entry is None else entry[0])
-                cells.append("—" if entry is None else f"{entry[0]:.0f} ± {entry[1]:.0f}")
-            ours, means, missing = self.our_cells(env, ckpts[env])
-            cells += ours
-            for algo in self.algos:
-                our_means[algo].append(means[algo])
-                partial[algo] |= missing[algo]
-            lines.append(f"| {env} | " + " | ".join(cells) + " |")
-        averages = [
-            "n/a" if any(m is None for m in means) else f"{np.mean(means):.2f}"
-            for means in [*ref_means.values(), *our_means.values()]
-        ]
-        marks = [""] * len(refs) + [" †" if partial[a] else "" for a in self.algos]
-        averages = [a + m if a != "n/a" else a for a, m in zip(averages, marks, strict=True)]
-        lines.append("| **Average score** | " + " | ".join(averages) + " |")
-        return lines
-
-    def stage_scores(self, stage: int) -> tuple[dict[str, np.ndarray], dict[str, list[int]], list[str]]:
-        """Normalised ``(n_runs, n_tasks)`` matrices per algo at ``stage``, from run ids complete on all envs."""
-        scores, ids, notes = {}, {}, []
-        for algo in self.algos:
-            per_env = [self.values(algo, env, self.checkpoints[env][stage]) for env in self.envs]
-            all_ids = sorted(set().union(*per_env))
-            complete = [i for i in all_ids if all(i in v for v in per_env)]
-            dropped = sorted(set(all_ids) - set(complete))
-            if dropped:
-                notes.append(
-                    f"`{algo}` runs {dropped} lack a value on some task at stage {stage + 1}; excluded "
-                    "from that stage's aggregates."
+                per_env = [self.values(algo, env, self.checkpoints[env][stage]) for env in self.envs]
+                all_ids = sorted(set().union(*per_env))
+                complete = [i for i in all_ids if all(i in v for v in per_env)]
+                dropped = sorted(set(all_ids) - set(complete))
+                if dropped:
+                    notes.append(
+                        f"`{algo}` runs {dropped} lack a value on some task at stage {stage + 1}; excluded "
+                        "from that stage's aggregates."
+                    )
+                if not complete:
+                    notes.append(
+                        f"`{algo}`: no run id complete on every task at stage {stage + 1}; not aggregated."
+                    )
+                    continue
+                scores[algo] = np.array(
+                    [
+                        [score_ranges.normalise(e, v[i]) for e, v in zip(self.envs, per_env, strict=True)]
+                        for i in complete
+                    ]
                 )
-            if not complete:
-                notes.append(
-                    f"`{algo}`: no run id complete on every task at stage {stage + 1}; not aggregated."
-                )
-                continue
-            scores[algo] = np.array(
-                [
-                    [score_ranges.normalise(env, v[i]) for env, v in zip(self.envs, per_env, strict=True)]
-                    for i in complete
-                ]
-            )
-            ids[algo] = complete
-        return scores, ids, notes
+                ids[algo] = complete
+            out.append((scores, ids, notes))
+        return out
 
     def frames_label(self, envs: list[str], stage: int) -> str:
         """``3M frames``, or per env (``150 frames on pixel-reach, 300 frames on ...``) when they differ."""
@@ -432,17 +333,10 @@ class Report:
     def stage_label(self, stage: int) -> str:
         """E.g. ``stage 2 (3M frames on medium tasks, 30M frames on hard tasks)``."""
         parts = []
-        for group, envs in self.groups().items():
-            ckpts = [self.checkpoints[env][stage] for env in envs]
-            if len(set(ckpts)) == 1:
-                parts.append(f"{format_frames(ckpts[0])} frames on {GROUP_TITLES[group]}")
-            else:
-                parts += [f"{format_frames(c)} frames on {env}" for env, c in zip(envs, ckpts, strict=True)]
+        for block, envs in self.blocks().items():
+            one = len({self.checkpoints[env][stage] for env in envs}) == 1
+            parts.append(f"{self.frames_label(envs, stage)}{f' on {block}' if one else ''}")
         return f"stage {stage + 1} ({', '.join(parts)})"
-
-    def paper_stages(self) -> bool:
-        """Whether the stages are the paper's DMC ones (50% and 100% of the frames of its tasks)."""
-        return not self.custom and all(task_group(env, False) in ("medium", "hard") for env in self.envs)
 
     def paired(self, x: str, y: str, stage: int) -> tuple[np.ndarray, np.ndarray]:
         """Returns of ``x`` and ``y`` paired by task and run id (the seed) at ``stage``."""
@@ -460,54 +354,213 @@ def _interval(iv: aggregates.Interval) -> str:
     return f"{iv.point:.3f} [{iv.low:.3f}, {iv.high:.3f}]"
 
 
-def plot_aggregates(
-    results: dict[str, dict[str, aggregates.Interval]], path: Path, title: str, xlabel: str
-) -> None:
-    """One panel per aggregate metric: point estimate and bootstrap CI per algorithm."""
-    fig, axes = plt.subplots(
-        1, len(aggregates.AGGREGATE_METRICS), figsize=(3.2 * 4, 0.6 * len(results) + 1.6)
+def _row(name: str, cells: Sequence[str]) -> str:
+    return f"| {name} | " + " | ".join(cells) + " |"
+
+
+def _table_head(first: str, header: Sequence[str]) -> list[str]:
+    return [_row(first, header), "|---" * (len(header) + 1) + "|"]
+
+
+def task_table(report: Report, table: Table, envs: list[str], stage: int) -> list[str]:
+    """One of a suite's per-task tables (:class:`~sb3_alix.evaluation.suites.Table`) at ``stage``."""
+    header = [r.header for r in table.references] + [f"{a} (ours)" for a in report.algos]
+    lines = ([table.title, ""] if table.title else []) + _table_head(table.rows, header)
+    columns: list[list[float | None]] = [[] for _ in header]
+    partial = dict.fromkeys(report.algos, False)
+    for env in envs:
+        checkpoint = report.checkpoints[env][stage]
+        references = [r.cell(env, checkpoint) for r in table.references]
+        ours, means, missing = report.our_cells(env, checkpoint, table.normalised, table.digits)
+        values = [None if c is None else c[0] for c in references] + list(means.values())
+        for column, value in zip(columns, values, strict=True):
+            column.append(value)
+        partial = {a: partial[a] or missing[a] for a in report.algos}
+        lines.append(_row(env, ["—" if c is None else c[1] for c in references] + ours))
+    marks = [""] * len(table.references) + [" †" if partial[a] else "" for a in report.algos]
+    for name, statistic in table.summaries:
+        cells = [
+            "n/a" if any(v is None for v in column) else f"{statistic(column):.{table.summary_digits}f}{mark}"
+            for column, mark in zip(columns, marks, strict=True)
+        ]
+        lines.append(_row(name, cells))
+    return lines
+
+
+def header(report: Report) -> list[str]:
+    """The title and what the cells are: frames, the reference columns of each suite, the marks."""
+    repeats = {suite.name: report.options.action_repeat_of(suite) for suite in report.suites}
+    if len(set(repeats.values())) == 1:
+        repeat = f"{next(iter(repeats.values()))} (action repeat)"
+    else:
+        repeat = "the action repeat (" + ", ".join(f"{r} on {name}" for name, r in repeats.items()) + ")"
+    clauses = "".join(f"; {suite.clause}" for suite in report.suites if suite.clause)
+    notes = "".join(f"{suite.note} " for suite in report.suites if suite.note)
+    title = report.suites[0].title if len(report.suites) == 1 else "Evaluation report"
+    return [
+        f"# {title}",
+        "",
+        f"Runs from `{report.options.log_folder}`; frames = agent steps x {repeat}. Our cells are mean ± "
+        "std (numpy, ddof=0) over runs of each run's mean evaluation return at the last evaluation at or "
+        f"before the checkpoint{clauses}. {notes}† marks cells that use fewer runs than were found (see "
+        "*Missing / partial runs*); an average is `n/a` when a task has no value in that column.",
+    ]
+
+
+def per_task_returns(report: Report) -> list[str]:
+    """Per block and stage, the block's suite's tables."""
+    lines = ["## Per-task returns"]
+    for block, envs in report.blocks().items():
+        for stage in range(report.n_stages):
+            lines += ["", f"### {block[0].upper()}{block[1:]}, {report.frames_label(envs, stage)}", ""]
+            for k, table in enumerate(suite_of(envs[0]).tables):
+                lines += [""] * (k > 0) + task_table(report, table, envs, stage)
+    return lines
+
+
+def runs_per_checkpoint(report: Report) -> list[str]:
+    """How many runs each algorithm has per task, and how many reach each stage."""
+    lines = ["## Runs per checkpoint", ""]
+    lines += _table_head(
+        "Algorithm", ["Task", "Runs", *(f"reaching stage {s + 1}" for s in range(report.n_stages))]
     )
-    algos = list(results)
-    for ax, name in zip(axes, aggregates.AGGREGATE_METRICS, strict=True):
-        for y, algo in enumerate(algos):
-            iv = results[algo][name]
-            ax.plot([iv.low, iv.high], [y, y], linewidth=6, alpha=0.5, color=f"C{y}")
-            ax.plot([iv.point], [y], "k|", markersize=14)
-        ax.set_yticks(range(len(algos)), algos if ax is axes[0] else [""] * len(algos))
-        ax.set_title(name)
-        ax.set_xlabel(xlabel)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    for algo in report.algos:
+        for env in report.envs:
+            counts = [str(len(report.values(algo, env, c))) for c in report.checkpoints[env]]
+            lines.append(_row(algo, [env, str(len(report.runs[(algo, env)])), *counts]))
+    return lines
+
+
+def aggregate_metrics(report: Report) -> list[str]:
+    """Per stage: rliable's aggregates with CIs and plots, probability of improvement, Wilcoxon tests."""
+    suites = report.suites
+    if len(suites) == 1:
+        normalisation = suites[0].normalisation
+    else:
+        normalisation = (
+            "return / maximum return (" + ", ".join(f"{s.max_return:g} on {s.name}" for s in suites) + ")"
+        )
+    lines = [
+        "## Aggregate metrics (rliable)",
+        "",
+        f"Normalised score = {normalisation} over all {len(report.envs)} tasks; 95% stratified-bootstrap CIs "
+        f"({report.options.reps} resamples). Only run ids with a value on every task enter a stage's aggregates.",
+    ]
+    for stage in range(report.n_stages):
+        label = report.stage_label(stage)
+        lines += ["", f"### {label[0].upper()}{label[1:]}", ""] + stage_aggregates(report, stage, label)
+    return lines
+
+
+def stage_aggregates(report: Report, stage: int, label: str) -> list[str]:
+    """One stage of :func:`aggregate_metrics`."""
+    scores, ids, _ = report.stages[stage]
+    if not scores:
+        return ["No algorithm has a run complete on every task; nothing to aggregate."]
+    reps, seed, out = report.options.reps, report.options.seed, report.options.out
+    results = aggregates.aggregate_intervals(scores, reps=reps, seed=seed)
+    lines = _table_head("Algorithm", ["Runs", *aggregates.AGGREGATE_METRICS])
+    for algo, res in results.items():
+        lines.append(
+            _row(algo, [str(len(ids[algo])), *(_interval(res[m]) for m in aggregates.AGGREGATE_METRICS)])
+        )
+    agg_png, prof_png = f"aggregates_stage{stage + 1}.png", f"performance_profile_stage{stage + 1}.png"
+    xlabel = report.suites[0].score
+    colors = _colors(report.algos)
+    plot_aggregates(results, out / agg_png, label, xlabel, colors)
+    plot_profiles(scores, out / prof_png, label, reps, seed, xlabel, colors)
+    lines += ["", f"![aggregates]({agg_png})", "", f"![performance profile]({prof_png})"]
+    pairs = [(x, y) for x in scores for y in scores if x != y]
+    if pairs:
+        columns = ["Y", "P(X > Y) [95% CI]", "Wilcoxon statistic", "Wilcoxon p", "Pairs"]
+        lines += ["", *_table_head("X", columns)]
+    for x, y in pairs:
+        poi = aggregates.probability_of_improvement(scores[x], scores[y], reps=reps, seed=seed)
+        px, py = report.paired(x, y, stage)
+        if px.size == 0 or np.all(px == py):
+            stat, p = "n/a", "n/a (no non-zero paired difference)"
+        else:
+            w, pv = aggregates.wilcoxon_test(px[None, :], py[None, :])
+            stat, p = f"{w:.1f}", f"{pv:.4g}"
+        lines.append(_row(x, [y, _interval(poi), stat, p, str(px.size)]))
+    notes = [suite.stage_note(report.envs, report.custom, stage) for suite in report.suites]
+    return lines + [line for note in notes if note for line in ("", note)]
+
+
+def learning_curves(report: Report) -> list[str]:
+    """``learning_curves.png``: :func:`plot_learning_curves`."""
+    plot_learning_curves(report, report.options.out / "learning_curves.png")
+    return ["## Learning curves", "", "![learning curves](learning_curves.png)"]
+
+
+def missing_runs(report: Report) -> list[str]:
+    """Run folders without evaluations, absent runs, runs short of a checkpoint, runs out of aggregates."""
+    missing = report.missing + [note for _, _, notes in report.stages for note in notes]
+    lines = ["## Missing / partial runs", ""]
+    return lines + ([f"- {m}" for m in missing] if missing else ["None: every run reaches every checkpoint."])
+
+
+SECTIONS: tuple[Callable[[Report], list[str]], ...] = (
+    header,
+    per_task_returns,
+    runs_per_checkpoint,
+    aggregate_metrics,
+    learning_curves,
+    missing_runs,
+)
+
+
+def _colors(algos: Sequence[str]) -> dict[str, str]:
+    """Matplotlib's colour cycle by algorithm, the same in every plot."""
+    return {algo: f"C{k}" for k, algo in enumerate(algos)}
+
+
+def plot_aggregates(
+    results: dict[str, dict[str, aggregates.Interval]], path: Path, title: str, xlabel: str, colors: dict
+) -> None:
+    """rliable's interval estimates: per aggregate metric, each algorithm's point estimate and CI."""
+    metrics = aggregates.AGGREGATE_METRICS
+    points = {algo: np.array([res[m].point for m in metrics]) for algo, res in results.items()}
+    cis = {
+        algo: np.array([[res[m].low for m in metrics], [res[m].high for m in metrics]])
+        for algo, res in results.items()
+    }
+    height = max(1.2, 0.5 * len(results))  # inches; rliable's labels sit at fractions of it
+    fig, _ = plot_utils.plot_interval_estimates(
+        points, cis, metrics, colors=colors, xlabel=xlabel, row_height=height / len(results),
+        max_ticks=3, xlabel_y_coordinate=-0.6 / height, wspace=0.25,
+    )  # fmt: skip
+    fig.suptitle(title, y=1 + 0.5 / height)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
 
 
-def plot_profiles(scores: dict[str, np.ndarray], path: Path, title: str, reps: int, xlabel: str) -> None:
-    """Score-distribution performance profiles with bootstrap CIs, over [0, 1] or the scores' range."""
+def plot_profiles(
+    scores: dict[str, np.ndarray], path: Path, title: str, reps: int, seed: int, xlabel: str, colors: dict
+) -> None:
+    """rliable's score-distribution performance profiles with CI bands, over [0, 1] or the scores' range."""
     values = np.concatenate([m.ravel() for m in scores.values()])
     taus = np.linspace(min(0.0, float(values.min())), max(1.0, float(values.max())), 101)
-    profiles, cis = aggregates.performance_profiles(scores, taus, reps=reps)
+    profiles, cis = aggregates.performance_profiles(scores, taus, reps=reps, seed=seed)
     fig, ax = plt.subplots(figsize=(5, 3.6))
-    for k, algo in enumerate(scores):
-        ax.plot(taus, profiles[algo], color=f"C{k}", label=algo)
-        ax.fill_between(taus, cis[algo][0], cis[algo][1], color=f"C{k}", alpha=0.2)
-    ax.set_xlabel(rf"{xlabel} $\tau$")
-    ax.set_ylabel(r"fraction of runs with score $> \tau$")
+    plot_utils.plot_performance_profiles(
+        profiles, taus, performance_profile_cis=cis, ax=ax, colors=colors, xlabel=rf"{xlabel} $\tau$",
+        labelsize="medium", ticklabelsize="medium", legend=True, legendsize="small",
+    )  # fmt: skip
     ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
 
 
 def plot_learning_curves(report: Report, path: Path) -> None:
-    """Mean evaluation return vs frames per task, shaded ± 1 std over the runs covering each frame."""
+    """Mean evaluation return vs frames per task, shaded ± 1 std over the runs covering each frame
+    (rliable plots aggregate curves only)."""
     n = len(report.envs)
     ncols = min(3, n)
     nrows = -(-n // ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
     for ax, env in zip(axes.flat, report.envs, strict=False):
-        for k, algo in enumerate(report.algos):
+        for algo, color in _colors(report.algos).items():
             env_runs = [r for r in report.runs[(algo, env)] if r.frames.size]
             if not env_runs:
                 continue
@@ -517,8 +570,8 @@ def plot_learning_curves(report: Report, path: Path) -> None:
                 inside = (grid >= run.frames[0]) & (grid <= run.frames[-1])
                 curves[i, inside] = np.interp(grid[inside], run.frames, run.returns)
             mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
-            ax.plot(grid, mean, color=f"C{k}", label=f"{algo} ({len(env_runs)} runs)")
-            ax.fill_between(grid, mean - std, mean + std, color=f"C{k}", alpha=0.2)
+            ax.plot(grid, mean, color=color, label=f"{algo} ({len(env_runs)} runs)")
+            ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2)
         for ckpt in report.checkpoints[env]:
             ax.axvline(ckpt, color="grey", linestyle=":", linewidth=1)
         ax.set_title(env)
@@ -532,260 +585,40 @@ def plot_learning_curves(report: Report, path: Path) -> None:
     plt.close(fig)
 
 
-def _check_int(option: str, value: object, bounds: Bounds, what: str = "") -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or not bounds.allows(value):
-        raise ValueError(f"{option} {value!r}: must be an int {bounds}{what}")
-
-
-def _check_names(option: str, names: object, check: Callable[[str], object]) -> None:
-    """A non-empty sequence of distinct strings, each passing ``check`` (whose error is prefixed)."""
-    if isinstance(names, str) or not isinstance(names, Sequence) or not names:
-        raise ValueError(f"{option} {names!r}: must be one or more names")
-    for name in names:
-        if not isinstance(name, str):
-            raise ValueError(f"{option} {name!r}: must be a string")
-        try:
-            check(name)
-        except ValueError as error:
-            raise ValueError(f"{option}: {error}") from None
-    repeated = sorted({name for name in names if list(names).count(name) > 1})
-    if repeated:
-        raise ValueError(
-            f"{option} {' '.join(names)}: {', '.join(repeated)} given twice; each must be distinct"
-        )
-
-
-def check_inputs(
-    log_folder: Path,
-    algos: Sequence[str],
-    envs: Sequence[str],
-    out: Path,
-    checkpoints: Sequence[int] | None,
-    action_repeat: int | None,
-    reps: int,
-    seed: int,
-) -> None:
-    """Raise a one-line ValueError naming the option, its value and what is allowed, for the first bad
-    input of :func:`write_report`; reads nothing but the paths' existence."""
-    for option, path in (("--log-folder", log_folder), ("--out", out)):
-        if not isinstance(path, (str, os.PathLike)):
-            raise ValueError(f"{option} {path!r}: must be a path")
-    if not Path(log_folder).is_dir():
-        raise ValueError(f"--log-folder {log_folder}: no such folder; allowed: {LOG_FOLDERS}")
-    if Path(out).exists() and not Path(out).is_dir():
-        raise ValueError(f"--out {out}: is a file; allowed: a folder (made if missing)")
-    _check_names("--algos", algos, check_algo)
-    _check_names("--envs", envs, check_env_id)
-    try:
-        score_ranges.check_supported(list(envs))
-    except ValueError as error:
-        raise ValueError(f"--envs: {error}") from None
-    if checkpoints is not None:
-        if isinstance(checkpoints, str) or not isinstance(checkpoints, Sequence) or not checkpoints:
-            raise ValueError(f"--checkpoints {checkpoints!r}: must be one or more frame counts")
-        for frames in checkpoints:
-            _check_int("--checkpoints", frames, POSITIVE, " (frames)")
-        if len(set(checkpoints)) < len(checkpoints):
-            raise ValueError(f"--checkpoints {' '.join(map(str, checkpoints))}: must be distinct")
-    if action_repeat is not None:
-        _check_int("--action-repeat", action_repeat, AT_LEAST_1)
-    _check_int("--reps", reps, AT_LEAST_1, " (bootstrap resamples)")
-    _check_int("--seed", seed, SEED_BOUNDS)
-
-
-def write_report(
-    log_folder: Path,
-    algos: Sequence[str],
-    envs: Sequence[str],
-    out: Path,
-    checkpoints: Sequence[int] | None = None,
-    action_repeat: int | None = None,
-    reps: int = 2000,
-    seed: int = 0,
-) -> Path:
-    """Write ``report.md`` and its PNG plots into ``out``; returns the path of ``report.md``.
-
-    ``action_repeat``: for every env; by default 2 on DMC, 4 on Atari and 1 on the fixtures.
-    Bad inputs (:func:`check_inputs`) and unreadable or absent runs raise a ValueError before ``out``
-    is made.
-    """
-    check_inputs(log_folder, algos, envs, out, checkpoints, action_repeat, reps, seed)
-    log_folder, out = Path(log_folder), Path(out)
-    runs, notes = load_runs(log_folder, algos, envs, action_repeat)
+def write_report(options: ReportOptions) -> Path:
+    """Write ``report.md`` (:data:`SECTIONS`) and its PNG plots into ``options.out``; returns its path.
+    Unreadable or absent runs raise a one-line ValueError before ``options.out`` is made."""
+    runs, notes = load_runs(options)
     if not any(runs.values()):
+        envs = options.envs
         named = " ".join(envs) if len(envs) <= 3 else f"the {len(envs)} --envs"
         raise ValueError(
-            f"--log-folder {log_folder}: no evaluations of {' '.join(algos)} on {named} in it; "
-            f"allowed: {LOG_FOLDERS}"
+            f"--log-folder = {options.log_folder}: no evaluations of {' '.join(options.algos)} on {named} in "
+            f"it; allowed: {LOG_FOLDERS}"
         )
-    report = Report(runs, algos, envs, checkpoints)
-    out.mkdir(parents=True, exist_ok=True)
-    missing = notes + report.missing
-    fixtures = [env for env in envs if is_fixture(env)]
-    atari = any(is_atari(env) for env in envs)  # then every env is an Atari game (check_supported)
-    repeats = sorted({action_repeat_of(env, action_repeat) for env in envs})
-    repeat_text = (
-        f"{repeats[0]} (action repeat)"
-        if len(repeats) == 1
-        else f"the action repeat ({DMC_ACTION_REPEAT} on DMC, {FIXTURE_ACTION_REPEAT} on the fixtures)"
-    )
-    if atari:
-        final = format_frames(ATARI_CHECKPOINTS[-1])
-        paper_text = (
-            "; the paper's columns are table `tab:full_atari_res`: Random, Human, and the final scores "
-            f"(100k agent steps = {final} frames, whatever the checkpoint) of DER and A-LIX (10 seeds). "
-            "Human-normalised score = (score - random) / (human - random); the paper prints mean / median "
-            + ", ".join(f"{a} {m:.3f} / {d:.3f}" for a, (m, d) in PAPER_HNS_MEAN_MEDIAN.items())
-            + " over its 26 games (the rows here are over the games shown). "
-        )
-    elif len(fixtures) < len(envs):
-        paper_text = "; paper cells are table `tab:dmc_perf` (10 seeds). "
-    else:
-        paper_text = ". "
-    fixture_text = (
-        "Fixture tasks have no paper numbers: their reference columns are the returns of uniform random "
-        "actions and of the scripted greedy policy (200 episodes, default env kwargs), and without "
-        "`--checkpoints` their checkpoints are 50% and 100% of the longest run's last evaluation. "
-        if fixtures
-        else ""
-    )
-
-    title = "# Atari 100k evaluation report" if atari else "# DMC evaluation report"
-    lines = [
-        "# Evaluation report" if fixtures else title,
-        "",
-        f"Runs from `{log_folder}`; frames = agent steps x {repeat_text}. Our cells are mean ± "
-        "std (numpy, ddof=0) over runs of each run's mean evaluation return at the last evaluation at or "
-        f"before the checkpoint{paper_text}{fixture_text}† marks cells that use "
-        "fewer runs than were found (see *Missing / partial runs*); an average is `n/a` when a task has no "
-        "value in that column.",
-        "",
-        "## Per-task returns",
-    ]
-    for group, group_envs in report.groups().items():
-        for stage in range(report.n_stages):
-            label = report.frames_label(group_envs, stage)
-            title = GROUP_TITLES[group]
-            lines += ["", f"### {title[0].upper()}{title[1:]}, {label}", ""]
-            lines += report.task_table(group_envs, stage)
-
-    lines += [
-        "",
-        "## Runs per checkpoint",
-        "",
-        "| Algorithm | Task | Runs | "
-        + " | ".join(f"reaching stage {s + 1}" for s in range(report.n_stages))
-        + " |",
-    ]
-    lines.append("|---" * (3 + report.n_stages) + "|")
-    for algo in algos:
-        for env in envs:
-            counts = [str(len(report.values(algo, env, c))) for c in report.checkpoints[env]]
-            lines.append(f"| {algo} | {env} | {len(runs[(algo, env)])} | " + " | ".join(counts) + " |")
-
-    lines += ["", "## Aggregate metrics (rliable)", ""]
-    dmc_max, fixture_max = score_ranges.DMC_MAX_RETURN, score_ranges.FIXTURE_EPISODE_LENGTH
-    if atari:
-        normalisation = "human-normalised score (score - random) / (human - random)"
-    elif not fixtures:
-        normalisation = f"return / {dmc_max:g}"
-    elif len(fixtures) == len(envs):
-        normalisation = (
-            f"return / {fixture_max} (the fixtures' maximum return: {fixture_max} steps, rewards <= 1)"
-        )
-    else:
-        normalisation = f"return / maximum return ({dmc_max:g} on DMC, {fixture_max} on the fixtures)"
-    lines.append(
-        f"Normalised score = {normalisation} over all {len(envs)} tasks; 95% stratified-bootstrap CIs "
-        f"({reps} resamples). Only run ids with a value on every task enter a stage's aggregates."
-    )
-    for stage in range(report.n_stages):
-        label = report.stage_label(stage)
-        scores, ids, stage_notes = report.stage_scores(stage)
-        missing += stage_notes
-        lines += ["", f"### {label[0].upper()}{label[1:]}", ""]
-        if not scores:
-            lines.append("No algorithm has a run complete on every task; nothing to aggregate.")
-            continue
-        results = aggregates.aggregate_intervals(scores, reps=reps, seed=seed)
-        lines += ["| Algorithm | Runs | " + " | ".join(aggregates.AGGREGATE_METRICS) + " |"]
-        lines.append("|---" * (2 + len(aggregates.AGGREGATE_METRICS)) + "|")
-        for algo, res in results.items():
-            row = [_interval(res[m]) for m in aggregates.AGGREGATE_METRICS]
-            lines.append(f"| {algo} | {len(ids[algo])} | " + " | ".join(row) + " |")
-        agg_png, prof_png = f"aggregates_stage{stage + 1}.png", f"performance_profile_stage{stage + 1}.png"
-        xlabel = "human-normalised score" if atari else "normalised score"
-        plot_aggregates(results, out / agg_png, label, xlabel)
-        plot_profiles(scores, out / prof_png, label, reps, xlabel)
-        lines += ["", f"![aggregates]({agg_png})", "", f"![performance profile]({prof_png})"]
-        pairs = [(x, y) for x in scores for y in scores if x != y]
-        if pairs:
-            lines += ["", "| X | Y | P(X > Y) [95% CI] | Wilcoxon statistic | Wilcoxon p | Pairs |"]
-            lines.append("|---" * 6 + "|")
-        for x, y in pairs:
-            poi = aggregates.probability_of_improvement(scores[x], scores[y], reps=reps, seed=seed)
-            px, py = report.paired(x, y, stage)
-            if px.size == 0 or np.all(px == py):
-                stat, p = "n/a", "n/a (no non-zero paired difference)"
-            else:
-                w, pv = aggregates.wilcoxon_test(px[None, :], py[None, :])
-                stat, p = f"{w:.1f}", f"{pv:.4g}"
-            lines.append(f"| {x} | {y} | {_interval(poi)} | {stat} | {p} | {px.size} |")
-        if report.paper_stages():
-            lines += [
-                "",
-                "The paper's Wilcoxon signed-rank test of A-LIX vs DrQ-v2 (its 15 tasks x 5 seeds, paired by "
-                f"seed) at this stage: p = {PAPER_WILCOXON_P_VALUES[stage]:g}.",
-            ]
-
-    plot_learning_curves(report, out / "learning_curves.png")
-    lines += ["", "## Learning curves", "", "![learning curves](learning_curves.png)", ""]
-    lines += ["## Missing / partial runs", ""]
-    lines += [f"- {m}" for m in missing] if missing else ["None: every run reaches every checkpoint."]
-    path = out / "report.md"
-    path.write_text("\n".join(lines) + "\n")
+    report = Report(options, runs, notes)
+    options.out.mkdir(parents=True, exist_ok=True)
+    path = options.out / "report.md"
+    path.write_text("\n\n".join("\n".join(section(report)) for section in SECTIONS) + "\n")
     return path
 
 
-def _frames(text: str) -> int | float:
-    """``1e5`` -> 100000; a fraction stays a float (refused by :func:`check_inputs`)."""
-    try:
-        value = float(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of frames") from err
-    return int(value) if value.is_integer() else value
+PARSER = parser_for(ReportOptions, PROG, __doc__.splitlines()[0])
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
-    """Command-line entry point; returns the written ``report.md``. A bad input exits 2 with one line."""
-    parser = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--log-folder", type=Path, required=True)
-    parser.add_argument("--algos", nargs="+", required=True)
-    parser.add_argument("--envs", nargs="+", default=PAPER_MEDIUM_TASKS + PAPER_HARD_TASKS)
-    parser.add_argument("--out", type=Path, default=Path("report"))
-    parser.add_argument("--checkpoints", nargs="+", type=_frames, help="frames, e.g. 1e5 2e5 (all envs)")
-    parser.add_argument(
-        "--action-repeat", type=int, help="for every env (default: 2 on DMC, 4 on Atari, 1 on the fixtures)"
-    )
-    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
-    parser.add_argument("--seed", type=int, default=0)
-    try:
-        args = parser.parse_args(argv)
-        path = write_report(
-            args.log_folder,
-            args.algos,
-            args.envs,
-            args.out,
-            args.checkpoints,
-            args.action_repeat,
-            args.reps,
-            args.seed,
-        )
-    except ValueError as error:
-        print(f"{PROG}: error: {error}", file=sys.stderr)
-        raise SystemExit(2) from None
-    print(path)
-    return path
+    """Command-line entry point: writes the report, prints and returns its path; a bad input exits 2
+    with one line (:func:`sb3_alix.commands.run_command`)."""
+    written: list[Path] = []
+
+    def run(args: list[str]) -> None:
+        written.append(write_report(parse_options(ReportOptions, args, PARSER)))
+        print(written[0])
+
+    status = run_command(PROG, run, argv)
+    if status:
+        raise SystemExit(status)
+    return written[0]
 
 
 if __name__ == "__main__":

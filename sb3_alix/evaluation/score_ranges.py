@@ -1,40 +1,36 @@
-"""Per-env normalisation of returns for the report, by suite.
+"""Per-env normalisation of returns for the report, by suite (:mod:`sb3_alix.evaluation.suites`).
 
 * ``dmc-*``: score = return / 1000, the maximum return of every DMC task (1000 steps, rewards in
   [0, 1]); 1 is the optimum.
 * fixtures (``pixel-reach``, ``pixel-reach-discrete``, :mod:`sb3_alix.envs.fixtures`): score =
-  return / 50. Rewards are in (0, 1] per step and episodes always last ``episode_length`` steps
-  (default 50, never terminated), so as for DMC the score is the mean per-step reward and 1 is the
-  optimum; the optimality gap's threshold 1 keeps its meaning. The runs' ``ep_lengths`` must be 50
-  (the report checks it), else the range would be wrong.
+  return / ``episode_length`` (50 by default). Rewards are in (0, 1] per step and episodes always last
+  ``episode_length`` steps (never terminated), so as for DMC the score is the mean per-step reward and
+  1 is the optimum; the optimality gap's threshold 1 keeps its meaning. The runs' ``ep_lengths`` must
+  be the default (the report checks it), else the range would be wrong.
 * ``atari100k-*``: the human-normalised score ``(score - random) / (human - random)``
   (:mod:`sb3_alix.evaluation.atari_scores`); 1 is the human level, which scores may exceed.
 
 The fixtures do not use a random-to-scripted range (like Atari's human-normalised score): the
 scripted greedy policy is not optimal (the discrete agent can only get within 0.11 of the goal), so
 scores above 1 would be possible, and the random return depends on ``env_kwargs`` such as
-``random_goal``. The measured random and scripted returns are kept as reference columns instead
-(:data:`FIXTURE_REFERENCES`, from :class:`sb3_alix.envs.fixtures.PixelReachEnv`'s docstring).
+``random_goal``. The measured random and scripted returns are reference columns instead
+(:data:`sb3_alix.envs.fixtures.REFERENCE_RETURNS`).
 
 One report covers one kind of score: Atari games are not mixed with DMC tasks or the fixtures.
 """
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 
-from sb3_alix.envs.registration import ATARI100K_TASKS, FIXTURE_TASKS
+from sb3_alix.envs.fixtures import PixelReachEnv
+from sb3_alix.envs.registration import ATARI100K_TASKS, DMC_TASKS, FIXTURE_TASKS
 from sb3_alix.evaluation.atari_scores import human_normalized
 
 DMC_MAX_RETURN = 1000.0
-FIXTURE_EPISODE_LENGTH = 50
-
-# env -> {policy: (mean, std)} of returns over 200 episodes (seeds 0-199), default env kwargs.
-FIXTURE_REFERENCES: dict[str, dict[str, tuple[float, float]]] = {
-    "pixel-reach": {"random": (11.3, 8.0), "scripted": (47.6, 1.7)},
-    "pixel-reach-discrete": {"random": (10.5, 7.5), "scripted": (41.6, 2.8)},
-}
-REFERENCE_POLICIES: tuple[str, ...] = ("random", "scripted")
+FIXTURE_EPISODE_LENGTH: int = inspect.signature(PixelReachEnv).parameters["episode_length"].default
 
 
 def is_fixture(env: str) -> bool:
@@ -47,7 +43,7 @@ def is_atari(env: str) -> bool:
 
 def check_supported(envs: list[str]) -> None:
     """Raise ValueError naming the envs the report cannot normalise, or a mix of Atari and other envs."""
-    bad = [env for env in envs if not (env.startswith("dmc-") or is_fixture(env) or is_atari(env))]
+    bad = [env for env in envs if not (env in DMC_TASKS or is_fixture(env) or is_atari(env))]
     if bad:
         raise ValueError(
             f"the report normalises DMC returns (return / {DMC_MAX_RETURN:g}), the fixtures "
