@@ -125,7 +125,12 @@ def test_known_arguments_and_a_second_dataclass_under_a_heading(capsys):
 
 
 # the commands that use the style: every option of their --help ends in "(default: ...)" or "(required)"
-COMMANDS = ["sb3_alix.runs.sweep", "sb3_alix.analysis.offline", "sb3_alix.analysis.report"]
+COMMANDS = [
+    "sb3_alix.runs.sweep",
+    "sb3_alix.analysis.offline",
+    "sb3_alix.analysis.report",
+    "sb3_alix.evaluation.report",
+]
 
 
 @pytest.mark.parametrize("module", COMMANDS)
