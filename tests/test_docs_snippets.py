@@ -55,9 +55,9 @@ LINKED = [
     "README.md",
 ]
 # train.py, the module it shims and its console script
-TRAIN_COMMAND = re.compile(r"(^|/)train\.py$|^sb3_alix\.train$|(^|/)sb3-alix-train$")
+TRAIN_COMMAND = re.compile(r"(^|/)train\.py$|^sb3_alix\.runs\.train$|(^|/)sb3-alix-train$")
 SLOW_COMMANDS = re.compile(
-    r"train\.py|sb3_alix\.train\b|sb3-alix-train|sb3_alix\.sweep|sb3_alix\.analysis\.offline|benchmarks/"
+    r"train\.py|sb3_alix\.runs\.(train|sweep)\b|sb3-alix-(train|sweep)|sb3_alix\.analysis\.offline|benchmarks/"
 )
 SLOW_PYTHON = re.compile(r"\.learn\(|evaluate_policy\(")
 TIMEOUT = 1800
@@ -187,7 +187,7 @@ def shell_command(line: str) -> str:
             tokens = [*tokens, "--", *_tiny_train_args([])]
     elif "sb3_alix.analysis.offline" in text:
         tokens = [*tokens, *OFFLINE_TINY.split()]
-    elif re.search(r"sb3_alix\.(record_video|enjoy)", text):
+    elif re.search(r"sb3_alix\.runs\.(record_video|enjoy)|sb3-alix-(record-video|enjoy)", text):
         tokens = _set_option(tokens, "-n", "8")
     elif "gpu_check.sh" in text and not torch.cuda.is_available():
         tokens = ["bash", "-n", *tokens[1:]]  # it needs a GPU: its syntax only

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from managers import manager_of
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_zip_file
@@ -23,7 +24,6 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from sb3_alix.dqn_alix import DQNALIX
 from sb3_alix.layout import list_checkpoints
 from sb3_alix.runs.experiment import ResumableExperimentManager
-from sb3_alix.runs.options import parse, prepare
 from sb3_alix.td3_alix import TD3ALIX
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -111,7 +111,7 @@ def test_runs_started_at_once_claim_their_own_folders(tmp_path):
     """Managers started together into one log folder: each claims its own run and TensorBoard folder."""
     n = 4
     plan_args = [*TINY, "-f", str(tmp_path / "logs")]
-    managers = [ResumableExperimentManager(prepare(parse(plan_args))) for _ in range(n)]
+    managers = [manager_of(plan_args) for _ in range(n)]
     barrier = threading.Barrier(n)
 
     def claim(manager: ResumableExperimentManager) -> None:

@@ -16,7 +16,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.arguments import annotations_of, describe, matches
 from sb3_alix.envs.registration import FIXTURE_TASKS, action_space_type
-from sb3_alix.runs import options
+from sb3_alix.runs.train import plan_of
 from sb3_alix.td3_alix import TD3ALIX
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,12 +49,12 @@ def built(monkeypatch) -> list[str]:
 
 CASES = [
     # issue case 1: a non-positive budget
-    (["-n", "0"], "argument -n/--n-timesteps: 0 is not allowed; it must be an int >= 1"),
-    (["-n", "-5"], "argument -n/--n-timesteps: -5 is not allowed; it must be an int >= 1"),
+    (["-n", "0"], "--n-timesteps = 0: must be >= 1, or -1 (the config's) (an int)"),
+    (["-n", "-5"], "--n-timesteps = -5: must be >= 1, or -1 (the config's) (an int)"),
     # case 5
     (["-params", "batch_size:0"], "batch_size = 0 (from -params): must be >= 1 (an int)"),
     # case 7: types
-    (["-params", "batch_size:abc"], "batch_size = 'abc' is not a Python value (NameError"),
+    (["-params", "batch_size:abc"], "-params batch_size:abc: 'abc' is not a Python value (NameError"),
     (["-params", "batch_size:-1"], "batch_size = -1 (from -params): must be >= 1 (an int)"),
     (["-params", "batch_size:2.5"], "batch_size = 2.5 (from -params): must be an int >= 1"),
     (["-params", "batch_size:'32'"], "batch_size = '32' (from -params): must be an int >= 1"),
@@ -86,14 +86,14 @@ CASES = [
     (["--algo", "der", "--env", "pixel-reach-discrete", "-params", "tau:0.5"], "unknown hyperparameter 'tau' for DER"),
     (["--algo", "der", "--env", "pixel-reach-discrete", "-params", "target_update_interval:0"],
      "target_update_interval = 0 (from -params): must be >= 1 (an int)"),
-    (["--eval-episodes", "0"], "argument --eval-episodes: 0 is not allowed; it must be an int >= 1"),
-    (["--eval-freq", "0"], "argument --eval-freq: 0 is not allowed; it must be an int >= 1, or -1 (none)"),
-    (["--save-freq", "0"], "argument --save-freq: 0 is not allowed"),
-    (["--checkpoint-freq", "-5"], "argument --checkpoint-freq: -5 is not allowed; it must be an int >= 0"),
-    (["--keep-checkpoints", "0"], "argument --keep-checkpoints: 0 is not allowed; it must be an int >= 1"),
-    (["--seed", "-3"], "argument --seed: -3 is not allowed; it must be an int in [0, 4.29497e+09]"),
-    (["--seed", "x"], "argument --seed: 'x' is not an int"),
-    (["--env-kwargs", "grayscale"], "argument --env-kwargs: 'grayscale' is not key:value"),
+    (["--eval-episodes", "0"], "--eval-episodes = 0: must be >= 1 (an int)"),
+    (["--eval-freq", "0"], "--eval-freq = 0: must be >= 1, or -1 (none) (an int)"),
+    (["--save-freq", "0"], "--save-freq = 0: must be >= 1, or -1 (none) (an int)"),
+    (["--checkpoint-freq", "-5"], "--checkpoint-freq = -5: must be >= 0 (an int)"),
+    (["--keep-checkpoints", "0"], "--keep-checkpoints = 0: must be >= 1 (an int)"),
+    (["--seed", str(2**32)], "Seed must be between 0 and 2**32 - 1"),
+    (["--seed", "x"], "argument --seed: invalid int value: 'x'"),
+    (["--env-kwargs", "grayscale"], "--env-kwargs grayscale: not key:value"),
     # env kwargs, checked against the env's constructor (before, gym.make's traceback after the run folder)
     (["--env-kwargs", "foo:1"], "unknown env_kwargs.'foo' for pixel-reach (from --env-kwargs); valid: image_size, frame_stack"),
     (["--env-kwargs", "frame_stack:'three'"], "env_kwargs.frame_stack = 'three' (from --env-kwargs): must be an int >= 1"),
@@ -117,9 +117,9 @@ CASES = [
     # a device that is not there
     (["--device", "cdua"], "--device 'cdua': not a torch device; allowed: auto, cpu, cuda, cuda:N"),
     # kept from before: names, ids, files, action spaces
-    (["--algo", "td3_alx"], "unknown algorithm 'td3_alx'; valid: td3_alix"),
+    (["--algo", "td3_alx"], "argument --algo: invalid choice: 'td3_alx'"),
     (["--algo", "ppo"], "unknown algorithm 'ppo'"),
-    (["--env", "dmc-cheetah-runn"], "closest valid ids: dmc-cheetah-run"),
+    (["--env", "dmc-cheetah-runn"], "dmc-cheetah-runn not found in gym registry, you maybe meant dmc-cheetah-run?"),
     (["-params", "batchsize:64"], "unknown hyperparameter 'batchsize' for TD3ALIX (from -params); did you mean batch_size"),
     (["-conf", "missing.yml"], "config file missing.yml does not exist"),
     (["--env", "pixel-reach-discrete"], "TD3ALIX needs a Box action space but pixel-reach-discrete has a Discrete"),
@@ -149,9 +149,7 @@ def test_bad_input_is_one_line_before_anything_is_built(argv, message, built, tm
 
 
 def test_good_input_is_accepted_with_real_values(tmp_path):
-    plan = options.prepare(
-        options.parse([*TINY, "policy_kwargs:dict(hidden_dim=32)", "train_freq:[1,'step']"])
-    )
+    plan = plan_of([*TINY, "policy_kwargs:dict(hidden_dim=32)", "train_freq:[1,'step']"])
     hp = plan.hyperparams
     assert hp["policy_kwargs"] == {"hidden_dim": 32} and hp["train_freq"] == (1, "step")
     assert (hp["batch_size"], hp["learning_starts"]) == (8, 10)
@@ -162,7 +160,7 @@ def test_good_input_is_accepted_with_real_values(tmp_path):
     config.write_text(
         'default:\n  n_timesteps: 5000\n  policy_kwargs: "dict(hidden_dim=32, features_dim=2 * 8)"\n'
     )
-    plan = options.prepare(options.parse(["--env", "pixel-reach", "-conf", str(config)]))
+    plan = plan_of(["--env", "pixel-reach", "-conf", str(config)])
     assert plan.hyperparams["policy_kwargs"] == {"hidden_dim": 32, "features_dim": 16}
 
 
@@ -187,7 +185,7 @@ def test_action_space_family_is_known_without_building(env_id, built):
     "algo,env,fast_render", [("td3_alix", "dmc-cheetah-run", True), ("dqn_alix", "atari100k-pong", False)]
 )
 def test_demo_passes_fast_render_only_to_dmc(algo, env, fast_render, built):
-    plan = options.prepare(options.parse(["--algo", algo, "--env", env, "--demo"]))
+    plan = plan_of(["--algo", algo, "--env", env, "--demo"])
     assert ("fast_render" in plan.hyperparams.get("env_kwargs", {})) is fast_render
     assert (plan.hyperparams["n_timesteps"], plan.eval_freq, plan.eval_episodes) == (2000, 1000, 2)
     assert built == []
@@ -195,17 +193,17 @@ def test_demo_passes_fast_render_only_to_dmc(algo, env, fast_render, built):
         gym.make(env, **plan.hyperparams.get("env_kwargs", {})).close()
 
 
-def test_help_offers_only_our_algorithms(capsys):
-    with pytest.raises(SystemExit) as stop:
-        train_cli.main(["--help"])
-    assert stop.value.code == 0
+def test_help_shows_our_options_with_defaults_then_rl_zoo3s(capsys):
+    assert train_cli.main(["--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
-    assert f"one of {', '.join(ALGORITHMS)}" in text
-    for other in ("ppo", "a2c", "sac", "qrdqn"):
-        assert other not in text
     for flag in ("--demo", "--no-progress", "--checkpoint-freq N", "--keep-checkpoints K", "--resume PATH"):
         assert flag in text
-    assert "(default 100000; 0: none)" in text and "(default 2)" in text
+    assert "(default: 100000)" in text and "(default: 2)" in text
+    assert "sb3-alix's defaults of rl-zoo3 options: --algo td3_alix, --env dmc-cheetah-run" in text
+    ours, zoo = text.split("rl-zoo3's train options (its own help):")
+    assert "--eval-freq" not in ours.split("sb3-alix's defaults")[0]  # declared by rl-zoo3 only
+    for flag in ("--eval-freq EVAL_FREQ", "-params HYPERPARAMS", "--env-kwargs ENV_KWARGS", "-optimize"):
+        assert flag in zoo
 
 
 def test_atari_evaluation_env_keeps_the_training_protocol(built):
@@ -219,32 +217,32 @@ def test_atari_evaluation_env_keeps_the_training_protocol(built):
         "--env-kwargs",
         "repeat_action_probability:0.25",
     ]
-    plan = options.prepare(options.parse(sticky))
+    plan = plan_of(sticky)
     assert plan.env_kwargs == {"repeat_action_probability": 0.25}
     assert plan.eval_env_kwargs == {
         "repeat_action_probability": 0.25,
         "clip_rewards": False,
         "terminal_on_life_loss": False,
     }
-    plan = options.prepare(options.parse([*sticky, "--eval-env-kwargs", "repeat_action_probability:0.0"]))
+    plan = plan_of([*sticky, "--eval-env-kwargs", "repeat_action_probability:0.0"])
     assert plan.eval_env_kwargs["repeat_action_probability"] == 0.0
     assert built == []
 
 
 def test_demo_logs_every_episode():
-    plan = options.prepare(options.parse(["--env", "dmc-cheetah-run", "--demo"]))
+    plan = plan_of(["--env", "dmc-cheetah-run", "--demo"])
     assert plan.log_interval == 1 and plan.demo["log_interval"] == 1
-    plan = options.prepare(options.parse(["--env", "dmc-cheetah-run", "--demo", "--log-interval", "4"]))
+    plan = plan_of(["--env", "dmc-cheetah-run", "--demo", "--log-interval", "4"])
     assert plan.log_interval == 4 and "log_interval" not in plan.demo
 
 
 def test_sticky_training_gives_a_sticky_evaluation_env(tmp_path, monkeypatch):
     """The evaluation env rl-zoo3's manager builds for a sticky-action Atari run is sticky (it was not)."""
-    from sb3_alix.runs.experiment import ResumableExperimentManager
+    from managers import manager_of
 
     monkeypatch.chdir(tmp_path)
     argv = ["--algo", "dqn_alix", "--env", "atari100k-pong", "--env-kwargs", "repeat_action_probability:0.25"]
-    manager = ResumableExperimentManager(options.prepare(options.parse(argv)))
+    manager = manager_of(argv)
     for eval_env in (False, True):
         env = manager.create_envs(1, eval_env=eval_env, no_log=True)
         ale = env.envs[0].unwrapped.ale

@@ -8,7 +8,7 @@
 * :mod:`~sb3_alix.runs.experiment`: our ``ExperimentManager`` subclass (checks, run folders,
   checkpoints, resume);
 * :mod:`~sb3_alix.runs.validation`: the checks of a run's inputs that only the command line knows;
-* :mod:`~sb3_alix.runs.checkpoints`, :mod:`~sb3_alix.runs.run_state`: resumable checkpoints;
+* :mod:`~sb3_alix.runs.checkpoints`: resumable checkpoints (env snapshots: :mod:`sb3_alix.envs.snapshots`);
 * :mod:`~sb3_alix.runs.interrupts`: SIGINT / SIGTERM turned into a checkpoint and a clean exit;
 * :mod:`~sb3_alix.runs.sweep`: algorithm x env x seed sweeps on Ray;
 * :mod:`~sb3_alix.runs.enjoy`, :mod:`~sb3_alix.runs.record_video`: watch or record a trained agent.

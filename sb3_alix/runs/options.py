@@ -1,10 +1,12 @@
-"""train.py's command line: its own options and rl-zoo3's ``train`` options, parsed once into Python
-values and checked, with the hyperparameters, before anything is built (:func:`prepare`).
+"""The training command's own options (:class:`TrainOptions`) and the checked plan of a run
+(:func:`prepare`): rl-zoo3's parsed arguments and ours, checked with the hyperparameters before anything
+is built.
 
-Every error is one line (:class:`OneLineParser` turns argparse's usage + message into a ``ValueError``).
-``-params``, ``--env-kwargs`` and ``--eval-env-kwargs`` take ``key:value`` pairs whose values are Python
-expressions, as in rl-zoo3 (``batch_size:64 policy_kwargs:"dict(hidden_dim=256)"``, strings quoted:
-``std_schedule:"'linear(1.0,0.1,100000)'"``).
+rl-zoo3 parses every other option (``python -m rl_zoo3.train``'s, listed in :data:`sb3_alix.runs.zoo.TRAIN_OPTIONS`);
+where our defaults differ from its own they are put before the user's arguments
+(:meth:`TrainOptions.zoo_defaults`), so that what the user types wins. ``-params``, ``--env-kwargs`` and
+``--eval-env-kwargs`` take rl-zoo3's ``key:value`` pairs whose values are Python expressions
+(``batch_size:64 policy_kwargs:"dict(hidden_dim=256)"``, strings quoted: ``std_schedule:"'linear(1.0,0.1,100000)'"``).
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,9 +21,9 @@ from typing import Any
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_alix import layout
-from sb3_alix.algorithms import ALGORITHMS, check_algo
-from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, Bounds
-from sb3_alix.commands import SEED_BOUNDS, OneLineParser
+from sb3_alix.algorithms import check_algo
+from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1
+from sb3_alix.commands import option
 from sb3_alix.envs.atari import EVAL_KWARGS
 from sb3_alix.envs.registration import ATARI100K_TASKS, DMC_TASKS, check_env_id
 from sb3_alix.runs.validation import (
@@ -30,9 +31,11 @@ from sb3_alix.runs.validation import (
     check_env_kwargs,
     check_hyperparameters,
     check_replay_memory,
+    check_zoo_options,
 )
 from sb3_alix.runs.zoo import config_for, default_config, read_config
 
+DEFAULT_ALGO, DEFAULT_ENV = "td3_alix", "dmc-cheetah-run"
 # the paper's evaluation protocol (every 5000 agent steps = 10k frames, 10 episodes)
 EVAL_FREQ, EVAL_EPISODES = 5000, 10
 # the demo: real A-LIX on real pixels, budgets cut to minutes on a CPU (paper scale: 1.5M steps,
@@ -46,187 +49,61 @@ DEMO_OVERRIDES: dict[str, Any] = {
 DEMO_DMC_ENV_KWARGS = {"fast_render": True}
 DEMO_EVAL_FREQ, DEMO_EVAL_EPISODES = 1000, 2
 DEMO_LOG_INTERVAL = 1  # log (alix/S, train/*, rollout/*) every episode, so S can be watched
+# -tb's default: the log folder's tensorboard/ (rl-zoo3's: none)
+DEFAULT_TENSORBOARD = "<log folder>/tensorboard"
 # options --resume accepts beside itself (the run's own arguments are reused)
 RESUME_OPTIONS = ("--resume-fallback", "--force", "--no-progress")
 
 
-def _int_in(bounds: Bounds) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an int; allowed: an int {bounds}") from None
-        if not bounds.allows(value):
-            raise argparse.ArgumentTypeError(f"{value} is not allowed; it must be an int {bounds}")
-        return value
+@dataclass(frozen=True)
+class TrainOptions:
+    """The options of the training command beside rl-zoo3's."""
 
-    parse.__name__ = f"int {bounds}"
-    return parse
-
-
-def _algo_key(text: str) -> str:
-    try:
-        check_algo(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
-    return text
-
-
-def _bool(text: str) -> bool:
-    if text.lower() in ("true", "1", "yes"):
-        return True
-    if text.lower() in ("false", "0", "no"):
-        return False
-    raise argparse.ArgumentTypeError(f"{text!r} is not a bool; allowed: True or False")
-
-
-class PythonValues(argparse.Action):
-    """``key:value ...`` -> ``{key: eval(value)}`` (rl-zoo3's ``StoreDict``, in its namespace), one line
-    naming the pair when a value is not a Python expression."""
-
-    def __call__(self, parser, namespace, values, option_string=None) -> None:
-        from rl_zoo3 import utils
-
-        pairs = {}
-        for item in values:
-            key, colon, text = item.partition(":")
-            if not colon or not key:
-                raise argparse.ArgumentError(self, f"{item!r} is not key:value")
-            try:
-                pairs[key] = eval(text, vars(utils))  # noqa: S307 (rl-zoo3's command-line convention)
-            except Exception as error:  # noqa: BLE001
-                raise argparse.ArgumentError(
-                    self,
-                    f"{key} = {text!r} is not a Python value ({type(error).__name__}: {error}); numbers as "
-                    f"{key}:64, strings quoted as {key}:\"'text'\"",
-                ) from None
-        setattr(namespace, self.dest, pairs)
-
-
-def _our_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("sb3-alix options")
-    group.add_argument("--demo", action="store_true", help="reduced-scale run (minutes on a CPU)")
-    group.add_argument("--no-progress", action="store_true", help="no progress bar")
-    group.add_argument(
-        "--checkpoint-freq",
-        type=_int_in(AT_LEAST_0),
-        default=100_000,
-        metavar="N",
-        help="resumable checkpoint every N agent steps (default %(default)s; 0: none)",
+    demo: bool = option(False, help="reduced-scale run (minutes on a CPU)")
+    no_progress: bool = option(False, help="no progress bar")
+    checkpoint_freq: int = option(
+        100_000, bounds=AT_LEAST_0, metavar="N", help="resumable checkpoint every N agent steps (0: none)"
     )
-    group.add_argument(
-        "--keep-checkpoints",
-        type=_int_in(AT_LEAST_1),
-        default=2,
-        metavar="K",
-        help="keep the newest K checkpoints (default %(default)s)",
-    )
-    group.add_argument(
-        "--resume",
-        default=None,
+    keep_checkpoints: int = option(2, bounds=AT_LEAST_1, metavar="K", help="keep the newest K checkpoints")
+    resume: str | None = option(
+        None,
         metavar="PATH",
         help="continue the run in PATH (a run or checkpoint folder) with its own arguments",
     )
-    group.add_argument(
-        "--resume-fallback",
-        action="store_true",
-        help="with --resume: skip damaged checkpoints, take the newest good one",
+    resume_fallback: bool = option(
+        False, help="with --resume: skip damaged checkpoints, take the newest good one"
     )
-    group.add_argument(
-        "--force",
-        action="store_true",
+    force: bool = option(
+        False,
         help="with --resume: continue a finished run from its newest checkpoint (its final model is rewritten)",
     )
 
-
-def _zoo_options(parser: argparse.ArgumentParser) -> None:
-    """rl-zoo3's ``train`` options (rl_zoo3/train.py), with train.py's defaults and ranges."""
-    every = Bounds(1, also=(-1,), note="none")
-    add = parser.add_argument_group("rl-zoo3 options").add_argument
-    add("--algo", type=_algo_key, default="td3_alix", metavar="ALGO", help=f"one of {', '.join(ALGORITHMS)}")
-    add("--env", default="dmc-cheetah-run", help="environment id (default %(default)s)")
-    add("-tb", "--tensorboard-log", default=None, help="TensorBoard root (default <log folder>/tensorboard)")
-    add("-i", "--trained-agent", default="", help="a trained agent's .zip to continue training")
-    add("--truncate-last-trajectory", type=_bool, default=True, help="with -i and HER (default True)")
-    add("-n", "--n-timesteps", type=_int_in(AT_LEAST_1), default=None, help="agent steps (default: config)")
-    add("--num-threads", type=_int_in(Bounds(1, also=(-1,), note="torch's default")), default=-1)
-    add(
-        "--log-interval",
-        type=_int_in(Bounds(1, also=(-1, -2), note="algorithm's default / none")),
-        default=-1,
-    )
-    add("--eval-freq", type=_int_in(every), default=None, help=f"agent steps (default {EVAL_FREQ})")
-    add("--optimization-log-path", default=None)
-    add("--eval-episodes", type=_int_in(AT_LEAST_1), default=None, help=f"default {EVAL_EPISODES}")
-    add("--n-eval-envs", type=_int_in(AT_LEAST_1), default=1)
-    add("--save-freq", type=_int_in(every), default=-1, help="rl-zoo3's model-only snapshots")
-    add("--save-replay-buffer", action="store_true")
-    add("-f", "--log-folder", default="logs")
-    add("--seed", type=_int_in(SEED_BOUNDS), default=None, help="default: drawn at random and printed")
-    add("--vec-env", default="dummy", choices=["dummy", "subproc"])
-    add("--device", default="auto")
-    add("--n-trials", type=_int_in(AT_LEAST_1), default=500)
-    add("--max-total-trials", type=_int_in(AT_LEAST_1), default=None)
-    add("-optimize", "--optimize-hyperparameters", action="store_true")
-    add("--no-optim-plots", action="store_true")
-    add("--n-jobs", type=_int_in(AT_LEAST_1), default=1)
-    add("--sampler", default="tpe", choices=["random", "tpe", "auto"])
-    add("--pruner", default="median", choices=["halving", "median", "none"])
-    add("--n-startup-trials", type=_int_in(AT_LEAST_0), default=10)
-    add("--n-evaluations", type=_int_in(AT_LEAST_1), default=None)
-    add("--storage", default=None)
-    add("--study-name", default=None)
-    add("--trial-id", type=_int_in(AT_LEAST_0), default=None)
-    add("--verbose", type=_int_in(Bounds(0, 2)), default=1)
-    add("--gym-packages", nargs="+", default=[])
-    add("--env-kwargs", nargs="+", action=PythonValues, help="key:value pairs for the env")
-    add("--eval-env-kwargs", nargs="+", action=PythonValues, help="key:value pairs for the evaluation env")
-    add("-params", "--hyperparams", nargs="+", action=PythonValues, help="key:value hyperparameter overrides")
-    add(
-        "-conf",
-        "--conf-file",
-        default=None,
-        help="YAML config (default: the package's zoo_configs/<algo>.yml)",
-    )
-    add("-uuid", "--uuid", action="store_true")
-    add("--track", action="store_true", help="track with Weights & Biases (pip install wandb)")
-    add("--wandb-project-name", default="sb3")
-    add("--wandb-entity", default=None)
-    add("--wandb-group", default=None)
-    add("-tags", "--wandb-tags", nargs="+", default=[])
+    def zoo_defaults(self) -> list[str]:
+        """Our defaults of rl-zoo3 options, as arguments put before the user's."""
+        eval_freq, episodes = (
+            (DEMO_EVAL_FREQ, DEMO_EVAL_EPISODES) if self.demo else (EVAL_FREQ, EVAL_EPISODES)
+        )
+        defaults = ["--algo", DEFAULT_ALGO, "--env", DEFAULT_ENV, "-tb", DEFAULT_TENSORBOARD]
+        defaults += ["--eval-freq", str(eval_freq), "--eval-episodes", str(episodes)]
+        defaults += ["--log-interval", str(DEMO_LOG_INTERVAL)] if self.demo else []
+        return defaults + ([] if self.no_progress else ["--progress"])
 
 
-def train_parser() -> OneLineParser:
-    parser = OneLineParser(
-        prog="train.py",
-        description="Train the A-LIX agents and baselines with rl-zoo3's training loop.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    _our_options(parser)
-    _zoo_options(parser)
-    return parser
-
-
-PARSER = train_parser()
-
-
-def parse(argv: list[str]) -> argparse.Namespace:
-    """train.py's arguments; ``--resume`` accepts only :data:`RESUME_OPTIONS` beside it."""
-    args = PARSER.parse_args(argv)
-    if args.resume is not None:
-        extra = [
-            a for a in argv if a.startswith("-") and a.split("=")[0] not in ("--resume", *RESUME_OPTIONS)
-        ]
-        if extra:
-            raise ValueError(f"--resume continues a run with its own arguments; drop {' '.join(extra)}")
-    return args
+DEFAULTS_HELP = (
+    "sb3-alix's defaults of rl-zoo3 options: "
+    f"--algo {DEFAULT_ALGO}, --env {DEFAULT_ENV}, -tb {DEFAULT_TENSORBOARD} ('' for none), "
+    f"--eval-freq {EVAL_FREQ} and --eval-episodes {EVAL_EPISODES} (the paper's protocol; --demo: "
+    f"{DEMO_EVAL_FREQ} and {DEMO_EVAL_EPISODES}, --log-interval {DEMO_LOG_INTERVAL}), --progress "
+    "(--no-progress: off), -conf: the package's zoo_configs/<algo>.yml."
+)
 
 
 @dataclass
 class RunPlan:
     """A checked run: everything rl-zoo3's ExperimentManager needs, as Python values."""
 
-    args: argparse.Namespace
+    args: argparse.Namespace  # rl-zoo3's parsed arguments
+    options: TrainOptions
     algo_cls: type[BaseAlgorithm]
     config_file: Path
     hyperparams: dict[str, Any]  # the config entry with the overrides, checked
@@ -240,30 +117,25 @@ class RunPlan:
     demo: dict[str, Any]  # what --demo changed
 
 
-def prepare(args: argparse.Namespace) -> RunPlan:
-    """Check the run described by ``args`` (no env or model is built) and fill in train.py's defaults."""
-    for module in args.gym_packages:
-        importlib.import_module(module)
+def prepare(args: argparse.Namespace, options: TrainOptions) -> RunPlan:
+    """Check the run described by rl-zoo3's ``args`` and our ``options`` (no env or model is built)."""
+    check_zoo_options(args)
     if args.track and importlib.util.find_spec("wandb") is None:
         raise ValueError("--track needs Weights & Biases: pip install wandb")
     algo_cls = check_algo(args.algo)
     check_env_id(args.env)
     check_action_space(algo_cls, args.env)
-    if args.trained_agent and not (
-        args.trained_agent.endswith(".zip") and Path(args.trained_agent).is_file()
-    ):
-        raise ValueError(f"-i {args.trained_agent}: must be an existing .zip file of a trained agent")
     config_file = Path(args.conf_file) if args.conf_file else default_config(args.algo)
     config = config_for(config_file, args.env, read_config(config_file))
     check_device(args.device)
     overrides = dict(args.hyperparams or {})
-    demo = dict(DEMO_OVERRIDES) if args.demo else {}
+    demo = dict(DEMO_OVERRIDES) if options.demo else {}
     sources = {key: f"from {config_file}" for key in config}
     sources |= {key: "from --demo" for key in demo} | {key: "from -params" for key in overrides}
     hyperparams = check_hyperparameters(
-        algo_cls, {**config, **demo, **overrides}, total_steps=args.n_timesteps, sources=sources
+        algo_cls, {**config, **demo, **overrides}, total_steps=total_steps(args), sources=sources
     )
-    env_kwargs, eval_env_kwargs = env_kwargs_of(args, hyperparams.get("env_kwargs") or {}, sources)
+    env_kwargs, eval_env_kwargs = env_kwargs_of(args, options, hyperparams.get("env_kwargs") or {}, sources)
     where = (
         f" ({sources['buffer_size']})" if "buffer_size" in sources else f" ({algo_cls.__name__}'s default)"
     )
@@ -271,39 +143,50 @@ def prepare(args: argparse.Namespace) -> RunPlan:
     hyperparams.pop("env_kwargs", None)
     if env_kwargs:
         hyperparams["env_kwargs"] = env_kwargs  # rl-zoo3 records it in config.yml
-    tb = args.tensorboard_log
     return RunPlan(
         args=args,
+        options=options,
         algo_cls=algo_cls,
         config_file=config_file,
         hyperparams=hyperparams,
-        n_timesteps=-1 if args.n_timesteps is None else args.n_timesteps,
-        eval_freq=args.eval_freq or (DEMO_EVAL_FREQ if args.demo else EVAL_FREQ),
-        eval_episodes=args.eval_episodes or (DEMO_EVAL_EPISODES if args.demo else EVAL_EPISODES),
-        log_interval=DEMO_LOG_INTERVAL if args.demo and args.log_interval == -1 else args.log_interval,
+        n_timesteps=args.n_timesteps,
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+        log_interval=args.log_interval,
         env_kwargs=env_kwargs,
         eval_env_kwargs=eval_env_kwargs,
-        tensorboard_root=(
-            layout.default_tensorboard_root(args.log_folder) if tb is None else Path(tb) if tb else None
-        ),
-        demo=_demo_changes(args, {key: hyperparams[key] for key in demo if key not in overrides}),
+        tensorboard_root=_tensorboard_root(args),
+        demo=_demo_changes(args, options, {key: hyperparams[key] for key in demo if key not in overrides}),
     )
 
 
-def _demo_changes(args: argparse.Namespace, hyperparams: dict[str, Any]) -> dict[str, Any]:
-    """What ``--demo`` changed: ``hyperparams``, the DMC env kwargs and the log interval it set."""
-    if not args.demo:
+def total_steps(args: argparse.Namespace) -> int | None:
+    return None if args.n_timesteps == -1 else args.n_timesteps
+
+
+def _tensorboard_root(args: argparse.Namespace) -> Path | None:
+    """``-tb``: a folder, '' for none, or (the default) the log folder's ``tensorboard/``."""
+    if args.tensorboard_log == DEFAULT_TENSORBOARD:
+        return layout.default_tensorboard_root(args.log_folder)
+    return Path(args.tensorboard_log) if args.tensorboard_log else None
+
+
+def _demo_changes(
+    args: argparse.Namespace, options: TrainOptions, hyperparams: dict[str, Any]
+) -> dict[str, Any]:
+    """What ``--demo`` changed: ``hyperparams``, the DMC env kwargs and the log interval."""
+    if not options.demo:
         return {}
     changes = dict(hyperparams)
     if args.env in DMC_TASKS and not set(DEMO_DMC_ENV_KWARGS) & set(args.env_kwargs or {}):
         changes["env_kwargs"] = DEMO_DMC_ENV_KWARGS
-    if args.log_interval == -1:
+    if args.log_interval == DEMO_LOG_INTERVAL:
         changes["log_interval"] = DEMO_LOG_INTERVAL
     return changes
 
 
 def env_kwargs_of(
-    args: argparse.Namespace, config_kwargs: dict[str, Any], sources: dict[str, str]
+    args: argparse.Namespace, options: TrainOptions, config_kwargs: dict[str, Any], sources: dict[str, str]
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """The training and evaluation envs' kwargs, checked against the env's constructor.
 
@@ -311,7 +194,7 @@ def env_kwargs_of(
     ``--env-kwargs``, key by key. Evaluation: the training env's (the same protocol: sticky actions,
     frame skip, image size, ...), then the suite's evaluation protocol (Atari: whole games, raw scores),
     then ``--eval-env-kwargs``."""
-    demo = DEMO_DMC_ENV_KWARGS if args.demo and args.env in DMC_TASKS else {}
+    demo = DEMO_DMC_ENV_KWARGS if options.demo and args.env in DMC_TASKS else {}
     check_env_kwargs(args.env, config_kwargs, f" ({sources.get('env_kwargs', 'from the config')})")
     check_env_kwargs(args.env, args.env_kwargs or {}, " (from --env-kwargs)")
     check_env_kwargs(args.env, args.eval_env_kwargs or {}, " (from --eval-env-kwargs)", "eval_env_kwargs")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import difflib
 import inspect
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -27,6 +28,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.arguments import (
+    AT_LEAST_0,
     AT_LEAST_1,
     Bounds,
     annotations_of,
@@ -34,8 +36,42 @@ from sb3_alix.arguments import (
     defaults_of,
     matches,
 )
+from sb3_alix.commands import SEED_BOUNDS
 from sb3_alix.envs.registration import action_space_type, frame_shape
-from sb3_alix.runs.zoo import ZOO_EVALUATED, ZOO_KEYS
+from sb3_alix.runs.zoo import TRAIN_OPTIONS, ZOO_EVALUATED, ZOO_KEYS
+
+# bounds of rl-zoo3's train options (its parser reads them as ints and takes any), by destination
+EVERY = Bounds(1, also=(-1,), note="none")
+ZOO_OPTION_RANGES: dict[str, Bounds] = {
+    "n_timesteps": Bounds(1, also=(-1,), note="the config's"),
+    "num_threads": Bounds(1, also=(-1,), note="torch's default"),
+    "log_interval": Bounds(1, also=(-1, -2), note="algorithm's default / none"),
+    "eval_freq": EVERY,
+    "eval_episodes": AT_LEAST_1,
+    "n_eval_envs": AT_LEAST_1,
+    "save_freq": EVERY,
+    "seed": SEED_BOUNDS,
+    "n_trials": AT_LEAST_1,
+    "max_total_trials": AT_LEAST_1,
+    "n_jobs": AT_LEAST_1,
+    "n_startup_trials": AT_LEAST_0,
+    "n_evaluations": AT_LEAST_1,
+    "trial_id": AT_LEAST_0,
+    "verbose": Bounds(0, 2),
+}
+
+
+def check_zoo_options(args: Any) -> None:
+    """rl-zoo3's parsed train options (``args``) in :data:`ZOO_OPTION_RANGES`; one line naming the flag."""
+    for name, bounds in ZOO_OPTION_RANGES.items():
+        value = getattr(args, name)
+        if value is not None:
+            check_value(TRAIN_OPTIONS[name][-1], value, int, bounds)
+    if args.trained_agent and not (
+        args.trained_agent.endswith(".zip") and os.path.isfile(args.trained_agent)
+    ):
+        raise ValueError(f"-i {args.trained_agent}: must be an existing .zip file of a trained agent")
+
 
 # bounds of rl-zoo3's own keys (no constructor of ours takes them)
 ZOO_RANGES: dict[str, Bounds] = {"n_timesteps": AT_LEAST_1, "n_envs": AT_LEAST_1, "frame_stack": AT_LEAST_1}

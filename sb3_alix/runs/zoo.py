@@ -1,9 +1,27 @@
-"""rl-zoo3 integration: our algorithm keys, their Optuna samplers and configs, and what rl-zoo3's
-ExperimentManager does with hyperparameters itself (the checks are in :mod:`sb3_alix.runs.validation`).
+"""The one seam into rl-zoo3, shared by train, enjoy and record_video; our keys' configs and samplers.
+
+rl-zoo3's commands are functions (``rl_zoo3.train.train``, ``rl_zoo3.enjoy.enjoy``) or a script
+(``rl_zoo3.record_video``) that build their parser inside and read ``sys.argv``; they then look up two
+names: the shared ``ALGOS`` registry (rl-zoo3's extension point: :func:`register_with_rl_zoo` adds our
+keys) and, in train, the ``ExperimentManager`` class. :func:`run_zoo_command` runs one of them on an
+argument list, with our keys registered and, for train, our manager as the ``ExperimentManager`` it
+builds for the length of the call. That one name is the smallest seam: everything before the manager
+(rl-zoo3's parser, seeding, W&B) and its whole ``train()`` path stay rl-zoo3's, and our manager receives
+every option rl-zoo3 parsed (its ``args``), passed on by keyword (:func:`manager_arguments`).
+
+What we rely on is listed here, :data:`TRAIN_OPTIONS` and :data:`MANAGER_PARAMETERS`; tests/test_zoo_drift.py
+compares them with the installed rl-zoo3 and fails the day an option or parameter is added, dropped or
+renamed. The checks of the hyperparameters are :mod:`sb3_alix.runs.validation`'s.
 """
 
 from __future__ import annotations
 
+import contextlib
+import inspect
+import io
+import runpy
+import sys
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,15 +81,6 @@ SAMPLERS = {
 }
 
 
-def register_with_rl_zoo() -> None:
-    """Add our algorithms to rl-zoo3's (shared) registries; harmless to call twice."""
-    from rl_zoo3 import hyperparams_opt, utils
-
-    utils.ALGOS.update(ALGORITHMS)
-    hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
-    hyperparams_opt.HYPERPARAMS_CONVERTER.update({key: dict for key in ALGORITHMS})
-
-
 def default_config(algo: str) -> Path:
     return CONFIG_DIR / f"{algo}.yml"
 
@@ -99,3 +108,120 @@ def config_for(config_file: str | Path, env_id: str, table: dict[str, Any] | Non
     if "default" in table:
         return dict(table["default"])
     raise ValueError(f"{config_file} has no entry for {env_id!r} and no 'default' entry")
+
+
+# the option strings of rl-zoo3's ``train`` parser, by destination (rl-zoo3 2.7 - 2.9)
+TRAIN_OPTIONS: dict[str, tuple[str, ...]] = {
+    "algo": ("--algo",),
+    "env": ("--env",),
+    "tensorboard_log": ("-tb", "--tensorboard-log"),
+    "trained_agent": ("-i", "--trained-agent"),
+    "truncate_last_trajectory": ("--truncate-last-trajectory",),
+    "n_timesteps": ("-n", "--n-timesteps"),
+    "num_threads": ("--num-threads",),
+    "log_interval": ("--log-interval",),
+    "eval_freq": ("--eval-freq",),
+    "optimization_log_path": ("--optimization-log-path",),
+    "eval_episodes": ("--eval-episodes",),
+    "n_eval_envs": ("--n-eval-envs",),
+    "save_freq": ("--save-freq",),
+    "save_replay_buffer": ("--save-replay-buffer",),
+    "log_folder": ("-f", "--log-folder"),
+    "seed": ("--seed",),
+    "vec_env": ("--vec-env",),
+    "device": ("--device",),
+    "n_trials": ("--n-trials",),
+    "max_total_trials": ("--max-total-trials",),
+    "optimize_hyperparameters": ("-optimize", "--optimize-hyperparameters"),
+    "no_optim_plots": ("--no-optim-plots",),
+    "n_jobs": ("--n-jobs",),
+    "sampler": ("--sampler",),
+    "pruner": ("--pruner",),
+    "n_startup_trials": ("--n-startup-trials",),
+    "n_evaluations": ("--n-evaluations",),
+    "storage": ("--storage",),
+    "study_name": ("--study-name",),
+    "trial_id": ("--trial-id",),
+    "verbose": ("--verbose",),
+    "gym_packages": ("--gym-packages",),
+    "env_kwargs": ("--env-kwargs",),
+    "eval_env_kwargs": ("--eval-env-kwargs",),
+    "hyperparams": ("-params", "--hyperparams"),
+    "conf_file": ("-conf", "--conf-file"),
+    "uuid": ("-uuid", "--uuid"),
+    "track": ("--track",),
+    "wandb_project_name": ("--wandb-project-name",),
+    "wandb_entity": ("--wandb-entity",),
+    "wandb_group": ("--wandb-group",),
+    "progress": ("-P", "--progress"),
+    "wandb_tags": ("-tags", "--wandb-tags"),
+}
+# the parameters of rl-zoo3's ExperimentManager.__init__, in its order (we pass them by keyword)
+MANAGER_PARAMETERS: tuple[str, ...] = (
+    "args", "algo", "env_id", "log_folder", "tensorboard_log", "n_timesteps", "eval_freq",
+    "n_eval_episodes", "save_freq", "hyperparams", "env_kwargs", "eval_env_kwargs", "trained_agent",
+    "optimize_hyperparameters", "storage", "study_name", "n_trials", "max_total_trials", "n_jobs",
+    "sampler", "pruner", "optimization_log_path", "n_startup_trials", "n_evaluations",
+    "truncate_last_trajectory", "uuid_str", "seed", "log_interval", "save_replay_buffer", "verbose",
+    "vec_env_type", "n_eval_envs", "no_optim_plots", "device", "config", "show_progress", "trial_id",
+)  # fmt: skip
+
+
+def manager_arguments(args: tuple[Any, ...], kwargs: dict[str, Any]) -> dict[str, Any]:
+    """rl-zoo3's call of ``ExperimentManager(...)`` (positional and keyword arguments) as keywords."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    bound = inspect.signature(ExperimentManager.__init__).bind(None, *args, **kwargs)
+    return {name: value for name, value in list(bound.arguments.items())[1:]}
+
+
+def register_with_rl_zoo() -> None:
+    """Add our algorithms to rl-zoo3's (shared) registries; harmless to call twice."""
+    from rl_zoo3 import hyperparams_opt, utils
+
+    utils.ALGOS.update(ALGORITHMS)
+    hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
+    hyperparams_opt.HYPERPARAMS_CONVERTER.update({key: dict for key in ALGORITHMS})
+
+
+@contextlib.contextmanager
+def _arguments(prog: str, argv: Sequence[str]) -> Iterator[None]:
+    saved = sys.argv
+    sys.argv = [prog, *argv]
+    try:
+        yield
+    finally:
+        sys.argv = saved
+
+
+def run_zoo_command(
+    command: str, argv: Sequence[str], prog: str, manager: Callable[..., Any] | None = None
+) -> None:
+    """Run rl-zoo3's ``command`` (``train``, ``enjoy`` or ``record_video``) on ``argv`` as ``python -m
+    rl_zoo3.<command>`` would (``prog``: the name in its usage line), with our keys registered; for
+    train, ``manager`` is the ``ExperimentManager`` it builds (called with rl-zoo3's arguments)."""
+    register_with_rl_zoo()
+    with _arguments(prog, argv):
+        if command == "record_video":  # a script, not a function
+            runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=False)
+        elif command == "enjoy":
+            from rl_zoo3.enjoy import enjoy
+
+            enjoy()
+        else:
+            import rl_zoo3.train as zoo_train
+
+            standard = zoo_train.ExperimentManager
+            zoo_train.ExperimentManager = manager or standard
+            try:
+                zoo_train.train()
+            finally:
+                zoo_train.ExperimentManager = standard
+
+
+def zoo_help(command: str, prog: str) -> str:
+    """rl-zoo3's own ``--help`` of ``command``."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
+        run_zoo_command(command, ["--help"], prog)
+    return out.getvalue()
