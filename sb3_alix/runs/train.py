@@ -31,6 +31,7 @@ import importlib.util
 import io
 import os
 import sys
+import textwrap
 from pathlib import Path
 
 from sb3_alix import layout
@@ -49,7 +50,6 @@ PARSER = parser_for(
     PROG,
     "Train the A-LIX agents and baselines with rl-zoo3's training loop. The options below are "
     "sb3-alix's; every other argument is rl-zoo3's train option (listed after them).",
-    epilog=DEFAULTS_HELP,
     add_help=False,
 )
 
@@ -161,7 +161,8 @@ def check_train_args(argv: list[str]) -> None:
 
 
 def help_text(command: str) -> str:
-    return f"{PARSER.format_help()}\nrl-zoo3's train options (its own help):\n\n{zoo_help('train', command)}"
+    defaults = textwrap.fill(DEFAULTS_HELP, 79, break_on_hyphens=False)
+    return f"{PARSER.format_help()}\n{defaults}\n\nrl-zoo3's train options (its own help):\n\n{zoo_help('train', command)}"
 
 
 def print_summary(manager: ResumableExperimentManager) -> None:
