@@ -1,5 +1,7 @@
-"""Watching and recording trained agents (``python -m sb3_alix.runs.enjoy`` / ``sb3_alix.runs.record_video``) and the
-DMC envs' logging and renderer lifetime."""
+"""Watching and recording trained agents: ``python -m sb3_alix.runs.enjoy`` / ``sb3_alix.runs.record_video``
+are rl-zoo3's own commands through the seam (:func:`sb3_alix.runs.zoo.run_zoo_command`); their bad input
+ends in one line and exit status 2; their windows are gymnasium's. Also the DMC envs' logging and renderer
+lifetime. Loading a model to act, and the zip's class checked, are the agents' (tests/test_load.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +10,6 @@ import logging
 import os
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import cv2
@@ -16,26 +17,27 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from test_install import installed  # noqa: F401  (the wheel in a fresh venv)
 
 import sb3_alix  # noqa: F401  (env ids)
-from sb3_alix import enjoy, record_video
 from sb3_alix.algorithms import ALGORITHMS
-from sb3_alix.dqn_alix import DQNALIX
 from sb3_alix.envs.dmc import SETTOTALMASS_WARNING
+from sb3_alix.runs import enjoy, record_video
 
-REPO = Path(__file__).resolve().parent.parent
 TINY = dict(
     buffer_size=200, learning_starts=24, batch_size=8, policy_kwargs=dict(features_dim=16, hidden_dim=32)
 )
 WATCHED = {"td3_alix": "dmc-cheetah-run", "dqn_alix": "atari100k-pong"}
 
 
-def saved_run(log_folder: Path, algo: str, env_id: str, **overrides) -> Path:
-    """A tiny trained model saved where rl-zoo3 (and train.py) put the final model: ``<f>/<algo>/<env>_1/<env>.zip``."""
+def saved_run(log_folder: Path, algo: str, env_id: str, steps: int = 32) -> Path:
+    """A model trained ``steps`` steps (0: untrained) saved where rl-zoo3 (and train.py) put the final
+    model: ``<f>/<algo>/<env>_1/<env>.zip``."""
     torch.manual_seed(0)
     env = gym.make(env_id)
-    model = ALGORITHMS[algo]("CnnPolicy", env, seed=0, **{**TINY, **overrides})
-    model.learn(32)
+    model = ALGORITHMS[algo]("CnnPolicy", env, seed=0, **TINY)
+    if steps:
+        model.learn(steps)
     run = log_folder / algo / f"{env_id}_1"
     run.mkdir(parents=True)
     model.save(run / f"{env_id}.zip")
@@ -55,11 +57,12 @@ def read_video(path: Path) -> tuple[list[np.ndarray], float]:
 
 @pytest.mark.parametrize("algo", list(WATCHED))
 def test_record_video_and_enjoy_a_saved_model(algo, tmp_path, monkeypatch, capsys):
+    """Under the default ``-f``: train.py's ``logs``."""
     env_id = WATCHED[algo]
     monkeypatch.chdir(tmp_path)
     run = saved_run(Path("logs"), algo, env_id)
     steps = 20  # MoviePy writes int(n_frames / fps * fps) frames: 13 frames at 50 fps would lose one
-    record_video.main(["--algo", algo, "--env", env_id, "-f", "logs", "-n", str(steps)])
+    assert record_video.main(["--algo", algo, "--env", env_id, "-n", str(steps)]) == 0
     video = run / "videos" / f"final-model-{algo}-{env_id}-step-0-to-step-{steps}.mp4"
     assert video.is_file() and video.stat().st_size > 1000
 
@@ -76,193 +79,114 @@ def test_record_video_and_enjoy_a_saved_model(algo, tmp_path, monkeypatch, capsy
     reference.close()
 
     capsys.readouterr()
-    enjoy.main(["--algo", algo, "--env", env_id, "-f", "logs", "-n", "5", "--no-render"])
+    assert enjoy.main(["--algo", algo, "--env", env_id, "-n", "5", "--no-render"]) == 0
     assert f"Loading logs/{algo}/{env_id}_1/{env_id}.zip" in capsys.readouterr().out
 
 
-def test_models_load_with_the_smallest_replay_buffer(tmp_path):
-    """A model saved with a replay buffer too large for this machine (here 10^12 transitions) loads for
-    watching, with the same policy; loading it for training fails before allocating anything."""
-    env = gym.make("pixel-reach")
-    model = ALGORITHMS["td3_alix"]("CnnPolicy", env, seed=0, **TINY)
-    model.buffer_size = 10**12
-    model.save(tmp_path / "model.zip")
-    with pytest.raises(MemoryError):
-        ALGORITHMS["td3_alix"].load(tmp_path / "model.zip")
-    watched = enjoy.InferenceLoader(ALGORITHMS["td3_alix"]).load(str(tmp_path / "model.zip"), seed=0)
-    assert watched.replay_buffer.buffer_size == model.obs_frame_stack + 1
-    saved, loaded = model.policy.state_dict(), watched.policy.state_dict()
-    assert saved.keys() == loaded.keys() and all(torch.equal(saved[k], loaded[k]) for k in saved)
-    obs, _ = env.reset(seed=1)
-    assert np.array_equal(
-        model.predict(obs, deterministic=True)[0], watched.predict(obs, deterministic=True)[0]
-    )
+@pytest.mark.parametrize("env_id", ["pixel-reach", "dmc-cheetah-run"])
+def test_human_mode_shows_the_frames_the_env_renders(env_id, monkeypatch):
+    """enjoy's ``render_mode="human"``: ``gym.make`` puts gymnasium's HumanRendering (a pygame window)
+    around our envs' ``rgb_array`` frames; its pixels read back through SDL's dummy driver."""
+    import pygame
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # a window with no screen
+    human, twin = gym.make(env_id, render_mode="human"), gym.make(env_id, render_mode="rgb_array")
+    human.reset(seed=0)
+    twin.reset(seed=0)
+    for step in range(3):
+        window = pygame.surfarray.array3d(pygame.display.get_surface()).swapaxes(0, 1)
+        assert np.array_equal(window, twin.render()), step
+        action = twin.action_space.sample()
+        human.step(action)
+        twin.step(action)
+    human.close()
+    twin.close()
 
 
-def unsaved_model(path: Path, algo: str, env_id: str | None = None) -> Path:
-    """An untrained model of ``algo`` on ``env_id`` (default: a fixture env of its family) saved at ``path``."""
-    if env_id is not None:
-        env = gym.make(env_id)
-    elif issubclass(ALGORITHMS[algo], DQNALIX):
-        env = gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4)  # DQNALIX stacks 4 frames
-    else:
-        env = gym.make("pixel-reach")
-    ALGORITHMS[algo]("CnnPolicy", env, seed=0, **TINY).save(path)
-    env.close()
-    return path
+def test_enjoy_renders_without_patching_rl_zoo3(tmp_path, monkeypatch, capsys):
+    """Without ``--no-render``: rl-zoo3's own ``render_mode="human"`` env, at its 10 frames/s."""
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    saved_run(tmp_path, "td3_alix", "pixel-reach", steps=0)
+    assert enjoy.main(["--algo", "td3_alix", "--env", "pixel-reach", "-f", str(tmp_path), "-n", "10"]) == 0
+    assert f"Loading {tmp_path}/td3_alix/pixel-reach_1/pixel-reach.zip" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(
-    ("argv", "match"),
+    ("argv", "message"),
     [
         (
-            ["--env", "dmc-cheetah-rn", "--no-render"],
-            "unknown environment id 'dmc-cheetah-rn'; closest valid ids: ",
-        ),
-        (["--env", "dmc-walker-run", "--no-render"], "no run of td3_alix on dmc-walker-run in "),
-        (
-            ["--env", "dmc-cheetah-run", "--no-render", "--exp-id", "3"],
-            "dmc-cheetah-run_3 folder was not found",
-        ),
-        (["--env", "dmc-cheetah-run"], "no display to show the agent on"),
-        (["--env", "dmc-cheetah-run", "--no-render", "-n", "0"], "^-n/--n-timesteps must be >= 1, got 0$"),
-        (["--env", "dmc-cheetah-run", "--no-render", "--n-envs", "0"], "^--n-envs must be >= 1, got 0$"),
-        (
-            ["--env", "dmc-cheetah-run", "--no-render", "--exp-id", "-2"],
-            r"^--exp-id must be -1 \(no run folder\), 0 \(the latest run\) or a run number >= 1, got -2$",
+            ["--env", "dmc-cheetah-run", "--exp-id", "3"],
+            "The {f}/td3_alix/dmc-cheetah-run_3 folder was not found",
         ),
         (
-            ["--env", "dmc-cheetah-run", "--no-render", "--load-best"],
-            "No model found for td3_alix on dmc-cheetah-run, path: .*best_model.zip",
+            ["--env", "dmc-cheetah-run", "--load-best"],
+            "No model found for td3_alix on dmc-cheetah-run, path: {f}/td3_alix/dmc-cheetah-run_1/best_model.zip",
+        ),
+        (
+            ["--env", "dmc-walker-run"],
+            "No model found for td3_alix on dmc-walker-run, path: {f}/td3_alix/dmc-walker-run.zip",
+        ),
+        # a model file there (at --exp-id -1: no run folder), so rl-zoo3 goes on to the env id
+        (
+            ["--env", "dmc-cheetah-rn", "--exp-id", "-1"],
+            "unknown environment id 'dmc-cheetah-rn'; closest valid ids: dmc-cheetah-run, ",
         ),
     ],
 )
-def test_enjoy_refuses_bad_input_in_one_line(argv, match, tmp_path, monkeypatch):
-    monkeypatch.delenv("DISPLAY", raising=False)
-    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+def test_enjoy_refuses_bad_input_in_one_line(argv, message, tmp_path, capsys):
     (tmp_path / "td3_alix" / "dmc-cheetah-run_1").mkdir(parents=True)
-    with pytest.raises(enjoy.InputError, match=match):
-        enjoy.main(["--algo", "td3_alix", "-f", str(tmp_path), *argv])
+    (tmp_path / "td3_alix" / "dmc-cheetah-rn.zip").write_text("")
+    assert enjoy.main(["--algo", "td3_alix", "-f", str(tmp_path), *argv]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("sb3_alix.runs.enjoy: error: " + message.format(f=tmp_path))
 
 
-def test_no_hub_download_under_rl_zoo3_default_folder(tmp_path, monkeypatch, capsys):
-    """rl-zoo3's enjoy answers a missing run under its default -f with a Hugging Face Hub download
-    (of ``sb3/td3_alix-dmc-cheetah-run``); ours names the run to train."""
+def test_no_hub_download_without_f(tmp_path, monkeypatch, capsys):
+    """rl-zoo3's enjoy answers a missing run under its default -f (``rl-trained-agents``) with a Hugging
+    Face Hub download (of ``sb3/td3_alix-dmc-cheetah-run``); ours looks in train.py's ``logs``."""
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(
-        enjoy.InputError, match="^no run of td3_alix on dmc-cheetah-run in rl-trained-agents/"
-    ):
-        enjoy.main(["--algo", "td3_alix", "--env", "dmc-cheetah-run", "--no-render"])
-    assert "huggingface" not in capsys.readouterr().out.lower()
-
-
-def test_algo_is_checked_against_the_zip(tmp_path):
-    """Every key accepts its own zip and refuses the others', naming the key that saved it."""
-    zips = {algo: unsaved_model(tmp_path / f"{algo}.zip", algo) for algo in ALGORITHMS}
-    for saved, path in zips.items():
-        for asked in ALGORITHMS:
-            if asked == saved:
-                enjoy.check_saved_algorithm(str(path), asked)
-                continue
-            with pytest.raises(enjoy.InputError) as refused:
-                enjoy.check_saved_algorithm(str(path), asked)
-            cls, asked_cls = ALGORITHMS[saved], ALGORITHMS[asked]
-            assert str(refused.value) == (
-                f"--algo {asked}: {path} was saved by {saved} ({cls.__name__}: "
-                f"{cls.policy_aliases['CnnPolicy'].__name__}, regularizer {cls.default_regularizer!r}), "
-                f"not by {asked} ({asked_cls.__name__}: {asked_cls.policy_aliases['CnnPolicy'].__name__}, "
-                f"regularizer {asked_cls.default_regularizer!r}); use --algo {saved}"
-            )
-
-
-def test_the_zip_records_its_class_whatever_the_regularizer(tmp_path):
-    """A td3_noaug run with A-LIX switched on (``-params regularizer:"'alix'"``) plays as td3_noaug: the
-    zip names the class that saved it; zips from before that record use the policy and regulariser."""
-    env = gym.make("pixel-reach")
-    path = tmp_path / "noaug_alix.zip"
-    ALGORITHMS["td3_noaug"]("CnnPolicy", env, seed=0, regularizer="alix", **TINY).save(path)
-    enjoy.check_saved_algorithm(str(path), "td3_noaug")
-    with pytest.raises(enjoy.InputError, match="was saved by td3_noaug .*; use --algo td3_noaug"):
-        enjoy.check_saved_algorithm(str(path), "td3_alix")
-
-
-def test_zips_not_of_our_algorithms_are_refused_in_one_line(tmp_path):
-    from stable_baselines3 import PPO
-
-    PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=64).save(tmp_path / "ppo.zip")
-    with pytest.raises(enjoy.InputError) as refused:
-        enjoy.check_saved_algorithm(str(tmp_path / "ppo.zip"), "td3_alix")
-    assert str(refused.value) == (
-        f"--algo td3_alix: {tmp_path / 'ppo.zip'} was saved by none of sb3_alix's algorithms "
-        "(ActorCriticPolicy, regularizer None), not by td3_alix (TD3ALIX: TD3ALIXPolicy, regularizer 'alix')"
-    )
-    (tmp_path / "text.zip").write_text("not a zip")
-    with pytest.raises(enjoy.InputError, match="text.zip is not a model saved by Stable-Baselines3 "):
-        enjoy.check_saved_algorithm(str(tmp_path / "text.zip"), "td3_alix")
-    with zipfile.ZipFile(tmp_path / "empty.zip", "w") as archive:
-        archive.writestr("other", "")
-    with pytest.raises(enjoy.InputError, match="empty.zip is not a model saved by Stable-Baselines3 "):
-        enjoy.check_saved_algorithm(str(tmp_path / "empty.zip"), "td3_alix")
-
-
-# the command run as ``python -m``, reporting at exit whether it imported dm_control (a DMC env's module)
-REPORTS_DM_CONTROL = (
-    "import atexit, runpy, sys; "
-    "atexit.register(lambda: print('dm_control imported:', 'dm_control' in sys.modules)); "
-    "sys.argv = sys.argv[1:]; runpy.run_module(sys.argv[0], run_name='__main__', alter_sys=True)"
-)
+    assert enjoy.main(["--algo", "td3_alix", "--env", "dmc-cheetah-run", "--no-render"]) == 2
+    out, err = capsys.readouterr()
+    assert err == "sb3_alix.runs.enjoy: error: The logs/td3_alix folder was not found\n"
+    assert "huggingface" not in out.lower()
 
 
 @pytest.mark.parametrize(
     ("command", "algo"), [("sb3_alix.runs.enjoy", "td3_noaug"), ("sb3_alix.runs.record_video", "dqn_alix")]
 )
-def test_zip_of_another_algorithm_stops_before_any_env(command, algo, tmp_path):
-    """A td3_alix run copied under another key: one line naming --algo, the value and the zip's
-    algorithm, exit status 2, and no env built (dm_control, which a dmc-* env imports, never loaded)."""
-    run = tmp_path / "logs" / algo / "dmc-cheetah-run_1"
-    run.mkdir(parents=True)
-    unsaved_model(run / "dmc-cheetah-run.zip", "td3_alix", "dmc-cheetah-run")  # built, never reset: no GL
+def test_zip_of_another_algorithm_is_refused_in_one_line(command, algo, tmp_path):
+    """A td3_alix run copied under another key: one line naming both classes, exit status 2."""
+    run = saved_run(tmp_path / "logs", "td3_alix", "pixel-reach", steps=0)
+    (tmp_path / "logs" / algo).mkdir()
+    run.rename(tmp_path / "logs" / algo / run.name)
     result = subprocess.run(
-        [sys.executable, "-c", REPORTS_DM_CONTROL, command, "--algo", algo, "--env", "dmc-cheetah-run"]
-        + ["-f", "logs", "-n", "5", "--no-render"],
+        [sys.executable, "-m", command, "--algo", algo, "--env", "pixel-reach", "-n", "5", "--no-render"],
         cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert result.returncode == 2, result.stderr
-    target = ALGORITHMS[algo]
     assert result.stderr.splitlines() == [
-        f"{command}: error: --algo {algo}: logs/{algo}/dmc-cheetah-run_1/dmc-cheetah-run.zip was saved by "
-        f"td3_alix (TD3ALIX: TD3ALIXPolicy, regularizer 'alix'), not by {algo} ({target.__name__}: "
-        f"{target.policy_aliases['CnnPolicy'].__name__}, regularizer {target.default_regularizer!r}); "
-        "use --algo td3_alix"
+        f"{command}: error: logs/{algo}/pixel-reach_1/pixel-reach.zip was saved by TD3ALIX, not by "
+        f"{ALGORITHMS[algo].__name__}: load it with TD3ALIX.load"
     ]
-    assert result.stdout.splitlines()[-1] == "dm_control imported: False"
 
 
-def test_command_line_error_is_one_line(tmp_path):
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "sb3_alix.runs.record_video",
-            "--algo",
-            "td3_alix",
-            "--env",
-            "dmc-cheetah-run",
-        ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert result.returncode == 2
-    assert result.stderr.strip().splitlines() == [
-        "sb3_alix.runs.record_video: error: no run of td3_alix on dmc-cheetah-run in rl-trained-agents/td3_alix "
-        "(-f/--folder: the log folder given to train.py; train one with: python train.py --algo td3_alix "
-        "--env dmc-cheetah-run -f rl-trained-agents)"
-    ]
+def test_console_scripts(installed):  # noqa: F811
+    """``sb3-alix-enjoy`` and ``sb3-alix-record-video`` of a wheel install are the commands."""
+    venv, env = installed
+    for script, prog in (("sb3-alix-enjoy", enjoy.PROG), ("sb3-alix-record-video", record_video.PROG)):
+        result = subprocess.run(
+            [str(venv / "bin" / script), "--help"],
+            cwd=venv,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.startswith(f"usage: {prog} ") and "--load-best" in result.stdout
 
 
 def test_settotalmass_warning_is_dropped_and_other_absl_warnings_kept(caplog):

@@ -3,7 +3,9 @@
 It owns what the agents share, so that each keeps only its maths and its ``train()``: the encoder
 options merged into ``policy_kwargs``, the checks of every argument (SB3's own included), the recipe
 of the preset read once (:mod:`sb3_alix.recipes`), the frame-deduplicating n-step replay with
-the env's frame stack, ``learn``, the explicit dual step of ``S``, the A-LIX logging and the save lists.
+the env's frame stack (built at its first use, so that a loaded model that only acts allocates none),
+``learn``, the explicit dual step of ``S``, the A-LIX logging, the save lists and ``load`` (which refuses
+a zip another class saved).
 Our agents implement the diagnostics' critic protocol (:class:`sb3_alix.diagnostics.Critic`) under its
 names, so the callbacks measure them directly.
 """
@@ -13,7 +15,11 @@ from __future__ import annotations
 import abc
 import contextlib
 import inspect
+import io
+import json
+import pathlib
 import warnings
+import zipfile
 from collections.abc import Iterator
 from typing import Any, ClassVar
 
@@ -22,7 +28,8 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.type_aliases import MaybeCallback, TrainFrequencyUnit
+from stable_baselines3.common.save_util import open_path
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFrequencyUnit
 
 from sb3_alix.arguments import (
     AT_LEAST_0,
@@ -45,6 +52,8 @@ __all__ = ["ALIXOffPolicyAlgorithm", "bootstrapped_target", "merge_options", "su
 
 # replay buffer arguments SB3's ``_setup_model`` passes itself
 SB3_BUFFER_ARGUMENTS = frozenset({"buffer_size", "n_envs", "optimize_memory_usage"})
+# what ``replay_buffer`` holds while SB3's load sets the model up (it builds a buffer where none is set)
+_NOT_YET = "built at first use"
 
 
 def bootstrapped_target(
@@ -67,6 +76,23 @@ def summed_mse(q_heads: tuple[th.Tensor, ...] | list[th.Tensor], target: th.Tens
     for q in others:
         loss = loss + F.mse_loss(q, target)
     return loss
+
+
+def saved_by(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
+    """The class that saved the SB3 model zip at ``path`` (``saved_by`` in its data, which
+    :class:`~sb3_alix.saving.AtomicSave` records); ``None`` where the zip has none, or is no SB3 zip."""
+    file = open_path(path, "r", suffix="zip")
+    start = file.tell()
+    try:
+        with zipfile.ZipFile(file) as archive:
+            return json.loads(archive.read("data")).get("saved_by")
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError):
+        return None  # SB3's load says what is wrong with it
+    finally:
+        if file is path:
+            file.seek(start)
+        else:
+            file.close()
 
 
 def merge_options(options: dict[str, Any] | None, given: dict[str, Any], path: str) -> dict[str, Any]:
@@ -266,6 +292,28 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
             super()._setup_model()
         self._create_aliases()
 
+    @property
+    def replay_buffer(self) -> ReplayBuffer | None:
+        """The replay buffer, built at its first use: with the model (SB3's ``_setup_model`` asks for it),
+        but for a model built by :meth:`load` only when it learns (or is asked here), with its saved
+        ``buffer_size``. A loaded model that only acts allocates none (the 1M DMC transitions of training
+        need ~21 GB)."""
+        if self._replay_buffer is None:
+            self._replay_buffer = self.replay_buffer_class(
+                self.buffer_size,
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                n_envs=self.n_envs,
+                optimize_memory_usage=self.optimize_memory_usage,
+                **self.replay_buffer_kwargs,
+            )
+        return self._replay_buffer
+
+    @replay_buffer.setter
+    def replay_buffer(self, buffer: ReplayBuffer | None) -> None:
+        self._replay_buffer = buffer
+
     def _policy_options(self, recipe: Recipe) -> dict[str, Any]:
         """``policy_kwargs`` the recipe implies unless given."""
         return {}
@@ -358,8 +406,38 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
     # ------------------------------------------------------------------------------------------
     # Saving
     # ------------------------------------------------------------------------------------------
+    @classmethod
+    def load(
+        cls,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> ALIXOffPolicyAlgorithm:
+        """SB3's ``load``, for zips this class saved (:func:`saved_by`; a zip that records none, SB3's own
+        or ours from before it was recorded, loads unchecked). The model's replay buffer is built at its
+        first use (:attr:`replay_buffer`)."""
+        saver = saved_by(path)
+        if saver not in (None, cls.__name__):
+            raise ValueError(f"{path} was saved by {saver}, not by {cls.__name__}: load it with {saver}.load")
+        model = super().load(
+            path,
+            env,
+            device,
+            custom_objects,
+            print_system_info,
+            force_reset,
+            _replay_buffer=_NOT_YET,
+            **kwargs,
+        )
+        model.replay_buffer = None
+        return model
+
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), *self.unsaved_attributes]
+        return [*super()._excluded_save_params(), "_replay_buffer", *self.unsaved_attributes]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", *self.saved_optimizers], []

@@ -146,7 +146,9 @@ class DMCPixelEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.
         reach_duplo, else 0.
     :param fast_render: render without shadows and reflections (:data:`FAST_RENDER_FLAGS`).
     :param time_limit: episode length in seconds of simulated time; ``None``: dm_control's default.
-    :param render_mode: ``"rgb_array"`` (``render()`` returns the newest frame, HWC) or ``None``.
+    :param render_mode: ``"rgb_array"`` (``render()`` returns the newest frame, HWC) or ``None``;
+        ``gym.make(..., render_mode="human")`` shows those frames in a window at ``render_fps``
+        (gymnasium's ``HumanRendering``, which ``make`` adds).
     """
 
     metadata = {"render_modes": ["rgb_array"]}

@@ -58,7 +58,9 @@ class PixelReachEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, n
     :param grayscale: one luma channel per frame (Atari-like, e.g. with ``frame_stack=4``).
     :param random_goal: a new goal each episode; ``False`` keeps it at the centre (an easier task:
         the policy still has to find the agent in the image).
-    :param render_mode: ``"rgb_array"`` (``render()`` returns the newest RGB frame, HWC) or ``None``.
+    :param render_mode: ``"rgb_array"`` (``render()`` returns the newest RGB frame, HWC) or ``None``;
+        ``gym.make(..., render_mode="human")`` shows those frames in a window at ``render_fps``
+        (gymnasium's ``HumanRendering``, which ``make`` adds).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
