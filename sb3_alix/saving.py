@@ -56,7 +56,7 @@ def _with_suffix(path: str | Path, suffix: str) -> Path:
 class AtomicSave:
     """Mixin for an SB3 algorithm: ``save`` and ``save_replay_buffer`` write paths atomically
     (:func:`atomic_write`); buffers are written as SB3 writes them. A saved model records the class that
-    saved it (``saved_by`` in the zip's data: SB3 records only the policy's), which ``enjoy`` checks."""
+    saved it (``saved_by`` in the zip's data: SB3 records only the policy's), which our ``load`` checks."""
 
     def save(
         self,

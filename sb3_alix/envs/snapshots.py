@@ -25,9 +25,14 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
+from gymnasium.wrappers import TimeLimit as _TimeLimitName
 from stable_baselines3.common.monitor import Monitor, ResultsWriter
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecTransposeImage
+
+# gymnasium's own TimeLimit: importing rl-zoo3 rebinds the name to its subclass (``PatchedTimeLimit``),
+# which is snapshotted as the class it extends (see :func:`_env_snapshot`)
+TimeLimit = next(cls for cls in _TimeLimitName.__mro__ if cls.__module__.startswith("gymnasium."))
 
 SNAPSHOT_ATTRIBUTES: dict[type, tuple[str, ...]] = {
     DummyVecEnv: ("envs", "buf_obs", "_seeds", "_options", "reset_infos"),
@@ -105,7 +110,8 @@ def _env_snapshot(env: gym.Env) -> list[Any] | None:
     tables = {**SNAPSHOT_ATTRIBUTES, **getattr(inner, "snapshot_wrappers", {})}
     states: list[Any] = []
     for layer in wrappers:
-        attributes = tables.get(type(layer))
+        # a subclass counts as the wrapper it extends (rl-zoo3 swaps gymnasium's TimeLimit for one)
+        attributes = next((tables[cls] for cls in type(layer).__mro__ if cls in tables), None)
         state = None if attributes is None else _wrapper_state(layer, attributes)
         if state is None:
             return None

@@ -110,7 +110,7 @@ def config_for(config_file: str | Path, env_id: str, table: dict[str, Any] | Non
     raise ValueError(f"{config_file} has no entry for {env_id!r} and no 'default' entry")
 
 
-# the option strings of rl-zoo3's ``train`` parser, by destination (rl-zoo3 2.7 - 2.9)
+# the option strings of rl-zoo3's ``train`` parser, by destination (as of rl-zoo3 2.9; tests/test_zoo_drift.py)
 TRAIN_OPTIONS: dict[str, tuple[str, ...]] = {
     "algo": ("--algo",),
     "env": ("--env",),
