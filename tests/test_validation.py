@@ -153,7 +153,7 @@ def test_good_input_is_accepted_with_real_values(tmp_path):
     hp = plan.hyperparams
     assert hp["policy_kwargs"] == {"hidden_dim": 32} and hp["train_freq"] == (1, "step")
     assert (hp["batch_size"], hp["learning_starts"]) == (8, 10)
-    assert (plan.eval_freq, plan.eval_episodes, plan.n_timesteps) == (5000, 10, -1)
+    assert (plan.args.eval_freq, plan.args.eval_episodes, plan.args.n_timesteps) == (5000, 10, -1)
     assert plan.tensorboard_root == Path("logs", "tensorboard")
     # a config's policy_kwargs string is evaluated once, as rl-zoo3 would
     config = tmp_path / "c.yml"
@@ -187,7 +187,7 @@ def test_action_space_family_is_known_without_building(env_id, built):
 def test_demo_passes_fast_render_only_to_dmc(algo, env, fast_render, built):
     plan = plan_of(["--algo", algo, "--env", env, "--demo"])
     assert ("fast_render" in plan.hyperparams.get("env_kwargs", {})) is fast_render
-    assert (plan.hyperparams["n_timesteps"], plan.eval_freq, plan.eval_episodes) == (2000, 1000, 2)
+    assert (plan.hyperparams["n_timesteps"], plan.args.eval_freq, plan.args.eval_episodes) == (2000, 1000, 2)
     assert built == []
     if not fast_render:  # the Atari env takes the demo's env kwargs
         gym.make(env, **plan.hyperparams.get("env_kwargs", {})).close()
@@ -231,9 +231,9 @@ def test_atari_evaluation_env_keeps_the_training_protocol(built):
 
 def test_demo_logs_every_episode():
     plan = plan_of(["--env", "dmc-cheetah-run", "--demo"])
-    assert plan.log_interval == 1 and plan.demo["log_interval"] == 1
+    assert plan.args.log_interval == 1 and plan.demo["log_interval"] == 1
     plan = plan_of(["--env", "dmc-cheetah-run", "--demo", "--log-interval", "4"])
-    assert plan.log_interval == 4 and "log_interval" not in plan.demo
+    assert plan.args.log_interval == 4 and "log_interval" not in plan.demo
 
 
 def test_sticky_training_gives_a_sticky_evaluation_env(tmp_path, monkeypatch):

@@ -12,8 +12,6 @@ where our defaults differ from its own they are put before the user's arguments
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -100,17 +98,13 @@ DEFAULTS_HELP = (
 
 @dataclass
 class RunPlan:
-    """A checked run: everything rl-zoo3's ExperimentManager needs, as Python values."""
+    """A checked run: rl-zoo3's arguments, ours, and what they resolve to, as Python values."""
 
     args: argparse.Namespace  # rl-zoo3's parsed arguments
     options: TrainOptions
     algo_cls: type[BaseAlgorithm]
     config_file: Path
     hyperparams: dict[str, Any]  # the config entry with the overrides, checked
-    n_timesteps: int  # -n, or -1: the config's
-    eval_freq: int
-    eval_episodes: int
-    log_interval: int  # episodes between logger dumps (-1: the algorithm's default, -2: none)
     env_kwargs: dict[str, Any]  # the training env's: the config's, --demo's, then --env-kwargs
     eval_env_kwargs: dict[str, Any]  # the training env's, the suite's evaluation protocol, --eval-env-kwargs
     tensorboard_root: Path | None
@@ -120,8 +114,6 @@ class RunPlan:
 def prepare(args: argparse.Namespace, options: TrainOptions) -> RunPlan:
     """Check the run described by rl-zoo3's ``args`` and our ``options`` (no env or model is built)."""
     check_zoo_options(args)
-    if args.track and importlib.util.find_spec("wandb") is None:
-        raise ValueError("--track needs Weights & Biases: pip install wandb")
     algo_cls = check_algo(args.algo)
     check_env_id(args.env)
     check_action_space(algo_cls, args.env)
@@ -149,10 +141,6 @@ def prepare(args: argparse.Namespace, options: TrainOptions) -> RunPlan:
         algo_cls=algo_cls,
         config_file=config_file,
         hyperparams=hyperparams,
-        n_timesteps=args.n_timesteps,
-        eval_freq=args.eval_freq,
-        eval_episodes=args.eval_episodes,
-        log_interval=args.log_interval,
         env_kwargs=env_kwargs,
         eval_env_kwargs=eval_env_kwargs,
         tensorboard_root=_tensorboard_root(args),

@@ -220,7 +220,7 @@ def _train(argv: list[str], command: str) -> int:
         if plan.options.demo:
             print(
                 f"Demo run (reduced scale, not the paper's budget): {plan.demo}, evaluation every "
-                f"{plan.eval_freq} steps over {plan.eval_episodes} episodes"
+                f"{plan.args.eval_freq} steps over {plan.args.eval_episodes} episodes"
             )
         run.interrupts = interrupts
         retain_freed_memory()  # freed activations reused, not page-faulted afresh: same results, faster
