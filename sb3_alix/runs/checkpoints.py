@@ -62,8 +62,9 @@ EVAL_CALLBACK_STATE = (
 )
 
 
-class CheckpointError(RuntimeError):
-    """A checkpoint that can't be used: missing, truncated or corrupted files."""
+class CheckpointError(ValueError):
+    """A checkpoint that can't be used: missing, truncated or corrupted files (a bad input to the
+    command that names it, which answers it with one line)."""
 
 
 def _sha256(path: Path) -> str:

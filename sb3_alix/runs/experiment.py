@@ -190,5 +190,9 @@ class ResumableExperimentManager(ExperimentManager):
             model.env.close()
             model.logger.close()
         self.run.model = model
+
+    def save_trained_model(self, model: BaseAlgorithm) -> None:
+        super().save_trained_model(model)
+        interrupts = self.run.interrupts
         if interrupts is not None and interrupts.pending is not None:
             print("the signal came after the last step: the run is complete and its final model is saved")

@@ -46,8 +46,8 @@ from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, POSITIVE
 from sb3_alix.commands import SEED_BOUNDS, option, parse_options, parser_for, run_command
 from sb3_alix.envs import check_env_id
 from sb3_alix.layout import MARKER
-from sb3_alix.runs.checkpoints import CheckpointError, find_checkpoint
-from sb3_alix.runs.train import check_train_args
+from sb3_alix.runs.checkpoints import find_checkpoint
+from sb3_alix.runs.train import plan_of
 
 PROG = "python -m sb3_alix.runs.sweep"
 # what every run executes (with the worker's Python): the installed package's module, no file path
@@ -129,7 +129,7 @@ def resumable_run(spec: RunSpec, out: Path, train_args: list[str]) -> Path | Non
     try:
         saved = layout.read_train_args(zoo_dirs[0])["argv"]
         find_checkpoint(zoo_dirs[0], fallback=True)
-    except (OSError, ValueError, CheckpointError):
+    except (OSError, ValueError):  # a CheckpointError too
         return None
     return zoo_dirs[0] if saved == train_py_args(spec, out, train_args) else None
 
@@ -261,7 +261,7 @@ def parse(argv: Sequence[str]) -> tuple[SweepOptions, list[str]]:
         )
     if options.train_script is None:
         for algo, env in itertools.product(options.algos, options.envs):
-            check_train_args(train_py_args(RunSpec(algo, env, options.seeds[0]), options.out, train_args))
+            plan_of(train_py_args(RunSpec(algo, env, options.seeds[0]), options.out, train_args))
     return options, train_args
 
 

@@ -37,7 +37,7 @@ from pathlib import Path
 from sb3_alix import layout
 from sb3_alix.commands import parse_options, parser_for, run_command
 from sb3_alix.fast_path import retain_freed_memory
-from sb3_alix.runs.checkpoints import CheckpointError, find_checkpoint
+from sb3_alix.runs.checkpoints import find_checkpoint
 from sb3_alix.runs.experiment import ResumableExperimentManager, RunChecked, TrainRun
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 from sb3_alix.runs.options import DEFAULTS_HELP, RESUME_OPTIONS, RunPlan, TrainOptions
@@ -151,13 +151,9 @@ def resolve(argv: list[str]) -> tuple[TrainRun, list[str], RunPlan]:
 
 
 def plan_of(argv: list[str]) -> RunPlan:
-    """The checked plan of the training command line ``argv``, building nothing (one ``ValueError`` line)."""
+    """The checked plan of the training command line ``argv``, building nothing (one ``ValueError`` line);
+    the sweep checks every run's command line with it before it starts one."""
     return resolve(argv)[2]
-
-
-def check_train_args(argv: list[str]) -> None:
-    """Check a training command line as the command would; the sweep checks every run's before it starts."""
-    plan_of(argv)
 
 
 def help_text(command: str) -> str:
@@ -213,10 +209,7 @@ def _train(argv: list[str], command: str) -> int:
         print(help_text(command))
         return 0
     with Interrupts() as interrupts:
-        try:
-            run, zoo_argv, plan = resolve(argv)
-        except CheckpointError as error:
-            raise ValueError(str(error)) from None
+        run, zoo_argv, plan = resolve(argv)
         if plan.options.demo:
             print(
                 f"Demo run (reduced scale, not the paper's budget): {plan.demo}, evaluation every "
@@ -226,8 +219,6 @@ def _train(argv: list[str], command: str) -> int:
         retain_freed_memory()  # freed activations reused, not page-faulted afresh: same results, faster
         try:
             run_zoo_command("train", zoo_argv, PROG, functools.partial(ResumableExperimentManager, run))
-        except CheckpointError as error:
-            raise ValueError(str(error)) from None
         except TrainingInterrupted as stop:
             print(_stopped(stop, command), file=sys.stderr)
             return stop.exit_code
