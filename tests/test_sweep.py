@@ -266,3 +266,12 @@ def test_runs_launch_the_installed_module_or_a_stand_in_script(
     argv = _sweep_args(tmp_path / "out", ["td3_alix"], "pixel-reach", [0])
     assert sweep.main([*argv, "--train-script", str(missing)]) == 2
     assert capsys.readouterr().err == f"{sweep.PROG}: error: --train-script {missing}: no such file\n"
+
+
+def test_options_made_in_python_are_checked_as_a_command_line_is(tmp_path: Path) -> None:
+    good = dict(algos=("td3_alix",), envs=("pixel-reach",), seeds=(0,), out=tmp_path)
+    assert sweep.SweepOptions(**good).max_retries == 2
+    with pytest.raises(ValueError, match=r"^--seeds = -1: must be in \[0, 4294967295\] \(an int\)$"):
+        sweep.SweepOptions(**good | {"seeds": (-1,)})
+    with pytest.raises(ValueError, match=r"^--cpus-per-run = 0: must be > 0 \(a number\)$"):
+        sweep.SweepOptions(**good, cpus_per_run=0)

@@ -43,7 +43,7 @@ import numpy as np
 from sb3_alix import layout
 from sb3_alix.algorithms import check_algo
 from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, POSITIVE
-from sb3_alix.commands import SEED_BOUNDS, option, parse_options, parser_for, run_command
+from sb3_alix.commands import SEED_BOUNDS, check_options, option, parse_options, parser_for, run_command
 from sb3_alix.envs import check_env_id
 from sb3_alix.layout import MARKER
 from sb3_alix.runs.checkpoints import find_checkpoint
@@ -219,6 +219,7 @@ class SweepOptions:
     )
 
     def __post_init__(self) -> None:
+        check_options(SweepOptions, vars(self))  # a command line's were checked when parsed; Python's here
         for flag, check, values in (("--algos", check_algo, self.algos), ("--envs", check_env_id, self.envs)):
             for value in values:
                 try:
