@@ -17,7 +17,8 @@ floats are only centred.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -167,6 +168,24 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
         self.apply(orthogonal_init)
         self.precision, self.channels_last = precision, channels_last
         self.convs.to(memory_format=memory_format(channels_last))  # after the init: same draws
+        self._compiled_stack: Callable[[th.Tensor], th.Tensor] | None = None
+
+    def compile_stack(self, **compile_kwargs: Any) -> None:
+        """Compile the conv stack up to the ND probe (convs, ReLUs, regularisers) with
+        ``torch.compile(**compile_kwargs)``; the probe stays eager after it (see :mod:`sb3_alix.compiling`).
+        The layers are the encoder's own: parameters, ``S`` and the ``state_dict`` are unchanged."""
+        self._compiled_stack = th.compile(self._regularised_convs, **compile_kwargs)
+
+    def _regularised_convs(self, inputs: th.Tensor) -> th.Tensor:
+        """The conv stack without its final ND probe."""
+        for layer in self.convs[:-1]:
+            inputs = layer(inputs)
+        return inputs
+
+    def _conv_stack(self, inputs: th.Tensor) -> th.Tensor:
+        if self._compiled_stack is None:
+            return self.convs(inputs)
+        return self.nd_probe(self._compiled_stack(inputs))
 
     @property
     def nd_probe(self) -> NDProbe:
@@ -227,9 +246,9 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
         float32 in contiguous format whatever the fast path."""
         inputs = self.preprocess(observations)
         if self.precision == "float32" and not self.channels_last:
-            return self.convs(inputs)
+            return self._conv_stack(inputs)
         with autocast(inputs.device, self.precision):
-            maps = self.convs(inputs)
+            maps = self._conv_stack(inputs)
         return maps.to(dtype=th.float32, memory_format=th.contiguous_format)
 
     def project(self, feature_maps: th.Tensor) -> th.Tensor:

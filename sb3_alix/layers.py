@@ -166,65 +166,79 @@ def _mix_2d(
     return _mix_axis(_mix_axis(z, fx, ax, -1, tmp), fy, ay, -2, out)
 
 
-class _SharedShiftMix(th.autograd.Function):
-    """LIX with one shift for the whole batch: two ``lerp`` passes forward, two adjoint passes
-    backward. The op is linear, so backward needs only the shift (nothing is saved).
-    """
-
-    @staticmethod
-    def forward(ctx, z: th.Tensor, dx: float, dy: float) -> th.Tensor:  # type: ignore[override]
-        fx, fy = math.floor(dx), math.floor(dy)
-        ctx.args = (fx, dx - fx, fy, dy - fy)
-        z = _dense(z)
-        return _mix_2d(z, *ctx.args, adjoint=False, out=th.empty_like(z), tmp=_scratch_like(z, "tmp"))
-
-    @staticmethod
-    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
-        grad = _dense(grad)
-        return (
-            _mix_2d(grad, *ctx.args, adjoint=True, out=th.empty_like(grad), tmp=_scratch_like(grad, "tmp")),
-            None,
-            None,
-        )
+def _shift_groups(shift: th.Tensor, dtype: th.dtype) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """``(order, floors, fracs)`` of per-sample shifts ``(B, 2)``: the batch permutation that makes samples
+    sharing the integer parts of their shifts contiguous, then those parts and the fractions (in ``dtype``)."""
+    floors = shift.floor()
+    fracs = (shift - floors).to(dtype)
+    floors = floors.long()
+    offset = floors - floors.min(0).values  # >= 0, so a lexicographic key is easy
+    key = offset[:, 0] * (int(offset[:, 1].max()) + 1) + offset[:, 1]
+    order = th.argsort(key, stable=True)
+    return order, floors[order], fracs[order]
 
 
-class _PerSampleShiftMix(th.autograd.Function):
-    """LIX with a shift per sample: the batch is permuted so that samples sharing the integer
-    parts of their shifts are contiguous; each such group is mixed like :class:`_SharedShiftMix`
-    with per-sample fractions. Costs two extra gathers of the map over the shared form.
-    """
+def _grouped_mix(
+    z: th.Tensor, order: th.Tensor, floors: th.Tensor, fracs: th.Tensor, adjoint: bool
+) -> th.Tensor:
+    """LIX with a shift per sample (or its adjoint): each group of samples sharing the integer parts of
+    their shifts is mixed like one shared shift, with per-sample fractions. Costs two extra gathers of
+    the map over the shared form."""
+    grouped = th.index_select(z, 0, order, out=_scratch_like(z, "grouped"))
+    mixed, tmp = _scratch_like(z, "mixed"), _scratch_like(z, "tmp")
+    _, sizes = th.unique_consecutive(floors, dim=0, return_counts=True)
+    start = 0
+    for size in sizes.tolist():
+        part = slice(start, start + size)
+        fx, fy = floors[start].tolist()
+        ax, ay = fracs[part, 0].view(-1, 1, 1, 1), fracs[part, 1].view(-1, 1, 1, 1)
+        _mix_2d(grouped[part], fx, ax, fy, ay, adjoint, out=mixed[part], tmp=tmp[part])
+        start += size
+    return th.empty_like(z).index_copy_(0, order, mixed)
 
-    @staticmethod
-    def forward(ctx, z: th.Tensor, shift: th.Tensor) -> th.Tensor:  # type: ignore[override]
-        floors = shift.floor()
-        fracs = (shift - floors).to(z.dtype)
-        floors = floors.long()
-        offset = floors - floors.min(0).values  # >= 0, so a lexicographic key is easy
-        key = offset[:, 0] * (int(offset[:, 1].max()) + 1) + offset[:, 1]
-        order = th.argsort(key, stable=True)
-        floors, fracs = floors[order], fracs[order]
-        ctx.save_for_backward(order, floors, fracs)
-        return _PerSampleShiftMix._apply(_dense(z), order, floors, fracs, adjoint=False)
 
-    @staticmethod
-    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
-        return _PerSampleShiftMix._apply(_dense(grad), *ctx.saved_tensors, adjoint=True), None
+@th.library.custom_op("sb3_alix::lix_mix", mutates_args=())
+def _lix_mix(z: th.Tensor, shift: th.Tensor, adjoint: bool) -> th.Tensor:
+    """The CPU mix of :func:`lix_shift` (``adjoint``: its transpose, the backward). One op to autograd
+    and to ``torch.compile``, which calls it as it is: its forms need the shift's integer parts on the
+    host, and compiled or not they are the same kernels, so a compiled encoder mixes bitwise as eager."""
+    height, width = z.shape[-2:]
+    z = _dense(z)
+    if shift.shape == (2,):
+        dx, dy = (float(v) for v in shift.tolist())
+        if abs(dx) < width - 1 and abs(dy) < height - 1:
+            fx, fy = math.floor(dx), math.floor(dy)
+            out, tmp = th.empty_like(z), _scratch_like(z, "tmp")
+            return _mix_2d(z, fx, dx - fx, fy, dy - fy, adjoint, out=out, tmp=tmp)
+        shift = shift.expand(z.shape[0], 2)  # shifts as large as the map: the general form
+    # shifts in (at least) float32 whatever the map's dtype: bfloat16 would round the positions
+    shift = shift.to(device=z.device, dtype=th.promote_types(z.dtype, th.float32))
+    limit = th.tensor([width - 1, height - 1], device=z.device, dtype=shift.dtype)
+    if bool((shift.abs() < limit).all()):
+        return _grouped_mix(z, *_shift_groups(shift, z.dtype), adjoint=adjoint)
+    a_y, a_x = _matrices(z, shift)
+    if adjoint:
+        a_y, a_x = a_y.transpose(-1, -2), a_x.transpose(-1, -2)
+    return (a_y @ z @ a_x.transpose(-1, -2)).contiguous(memory_format=_dense_format(z))
 
-    @staticmethod
-    def _apply(
-        z: th.Tensor, order: th.Tensor, floors: th.Tensor, fracs: th.Tensor, adjoint: bool
-    ) -> th.Tensor:
-        grouped = th.index_select(z, 0, order, out=_scratch_like(z, "grouped"))
-        mixed, tmp = _scratch_like(z, "mixed"), _scratch_like(z, "tmp")
-        _, sizes = th.unique_consecutive(floors, dim=0, return_counts=True)
-        start = 0
-        for size in sizes.tolist():
-            part = slice(start, start + size)
-            fx, fy = floors[start].tolist()
-            ax, ay = fracs[part, 0].view(-1, 1, 1, 1), fracs[part, 1].view(-1, 1, 1, 1)
-            _mix_2d(grouped[part], fx, ax, fy, ay, adjoint, out=mixed[part], tmp=tmp[part])
-            start += size
-        return th.empty_like(z).index_copy_(0, order, mixed)
+
+@_lix_mix.register_fake
+def _(z: th.Tensor, shift: th.Tensor, adjoint: bool) -> th.Tensor:
+    return th.empty_like(z, memory_format=_dense_format(z))
+
+
+def _save_shift(ctx, inputs: tuple, output: th.Tensor) -> None:
+    ctx.save_for_backward(inputs[1])
+    ctx.adjoint = inputs[2]
+
+
+def _mix_backward(ctx, grad: th.Tensor):
+    # the mix is linear in z: its backward is the adjoint mix of the same shift (nothing else saved)
+    (shift,) = ctx.saved_tensors
+    return _lix_mix(grad, shift, not ctx.adjoint), None, None
+
+
+_lix_mix.register_autograd(_mix_backward, setup_context=_save_shift)
 
 
 def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
@@ -234,13 +248,13 @@ def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
     ``j + dx``, reading a replicate-padded map (so borders never mix with zeros).
 
     The mix is separable. With one shift for the batch (the released code's choice) it runs as
-    two ``lerp`` passes over offset views with a hand-written adjoint (:class:`_SharedShiftMix`);
-    with a shift per sample, the same per group of samples sharing the shifts' integer parts
-    (:class:`_PerSampleShiftMix`). Shifts as large as the map fall back to ``A_y @ z @ A_x^T`` with
-    the interpolation matrices of :func:`interpolation_matrices`; on CUDA every shift takes that
-    form, which reads the shift on the device (no host synchronisation). All forms are exact (tests
-    compare them); ``benchmarks/bench_layers.py`` times them against ``grid_sample``. A bfloat16 or
-    channels-last map is mixed in its own dtype and memory format, with positions in float32.
+    two ``lerp`` passes over offset views with a hand-written adjoint; with a shift per sample, the
+    same per group of samples sharing the shifts' integer parts. Both are one custom op
+    (``sb3_alix::lix_mix``). Shifts as large as the map fall back to ``A_y @ z @ A_x^T`` with the
+    interpolation matrices of :func:`interpolation_matrices`; on CUDA every shift takes that form, which
+    reads the shift on the device (no host synchronisation, so CUDA graphs can capture it). All forms
+    are exact (tests compare them); ``benchmarks/bench_layers.py`` times them against ``grid_sample``.
+    A bfloat16 or channels-last map is mixed in its own dtype and memory format, with positions in float32.
 
     :param z: feature map ``(B, C, H, W)``.
     :param shift: ``(2,)`` = ``(dx, dy)`` in pixels shared by the batch, or ``(B, 2)`` per sample.
@@ -251,29 +265,24 @@ def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
         raise ValueError(f"shift must have shape (2,) or ({z.shape[0]}, 2), got {tuple(shift.shape)}")
     if z.is_cuda:  # the matrix form reads the shift on the device: no host synchronisation
         return _matrix_mix(z, shift)
-    height, width = z.shape[-2:]
-    if shift.shape == (2,):
-        dx, dy = (float(v) for v in shift.tolist())
-        if abs(dx) < width - 1 and abs(dy) < height - 1:
-            return _SharedShiftMix.apply(z, dx, dy)
-        shift = shift.expand(z.shape[0], 2)  # shifts as large as the map: the general form
-    # shifts in (at least) float32 whatever the map's dtype: bfloat16 would round the positions
-    shift = shift.to(device=z.device, dtype=th.promote_types(z.dtype, th.float32))
-    limit = th.tensor([width - 1, height - 1], device=z.device, dtype=shift.dtype)
-    if bool((shift.abs() < limit).all()):
-        return _PerSampleShiftMix.apply(z, shift)
-    return _matrix_mix(z, shift)
+    return _lix_mix(z, shift, False)
 
 
-def _matrix_mix(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
-    """``A_y @ z @ A_x^T`` with the :func:`interpolation_matrices` of ``shift`` (``(2,)`` or ``(B, 2)``),
-    built in (at least) float32 and applied in ``z``'s dtype."""
+def _matrices(z: th.Tensor, shift: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """The :func:`interpolation_matrices` ``A_y``, ``A_x`` of ``shift`` (``(2,)`` or ``(B, 2)``) for ``z``,
+    built in (at least) float32 and cast to ``z``'s dtype; ``(B, 1, n, n)`` for per-sample shifts."""
     height, width = z.shape[-2:]
     shift = shift.to(device=z.device, dtype=th.promote_types(z.dtype, th.float32))
     a_y = interpolation_matrices(height, shift[..., 1]).to(z.dtype)
     a_x = interpolation_matrices(width, shift[..., 0]).to(z.dtype)
     if shift.dim() == 2:
         a_y, a_x = a_y.unsqueeze(1), a_x.unsqueeze(1)  # (B, 1, H, H), (B, 1, W, W)
+    return a_y, a_x
+
+
+def _matrix_mix(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
+    """``A_y @ z @ A_x^T`` (:func:`_matrices`), differentiated by autograd."""
+    a_y, a_x = _matrices(z, shift)
     return a_y @ z @ a_x.transpose(-1, -2)
 
 

@@ -30,6 +30,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFrequencyUnit
+from stable_baselines3.common.utils import get_device
 
 from sb3_alix.arguments import (
     AT_LEAST_0,
@@ -43,6 +44,7 @@ from sb3_alix.arguments import (
     source,
 )
 from sb3_alix.buffers import FrameStackNStepReplayBuffer, ready_to_sample
+from sb3_alix.compiling import check_compile, inductor_options
 from sb3_alix.extractors import REGULARIZERS, ALIXCnn
 from sb3_alix.fast_path import PRECISIONS
 from sb3_alix.recipes import Recipe, recipe
@@ -121,6 +123,9 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
     :param precision: ``"float32"`` (default) or ``"bf16"``: the encoder's conv stack under a bfloat16
         autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
     :param channels_last: the encoder convolves in channels-last memory format.
+    :param compile: compile the encoders' conv stacks and the heads with ``torch.compile`` (inductor;
+        on CUDA replaying CUDA graphs); the dual step, ND and the rest of the update stay eager
+        (:mod:`sb3_alix.compiling`). Refused in one line where inductor cannot run on the device.
     :param replay_buffer_class: default: :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer` (DQNALIX:
         its prioritised variant), with the agent's ``n_steps``, ``gamma``, frame stack and the recipe's
         ``tail_windows``, updated by ``replay_buffer_kwargs``.
@@ -180,6 +185,7 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         lix_in_target: bool = True,
         precision: str = "float32",
         channels_last: bool = False,
+        compile: bool = False,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -229,11 +235,14 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         )
         self.obs_frame_stack = obs_frame_stack
         self.lix_in_target = lix_in_target
+        self.compile = compile
 
     @classmethod
     def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
         """``batch_size <= buffer_size``; ``policy_kwargs`` against the policy, ``replay_buffer_kwargs``
         against the buffer the agent builds (less what SB3 passes it itself)."""
+        if arguments.get("compile"):
+            check_compile(get_device(arguments.get("device", "auto")), f"{prefix}compile")
         batch, buffer = arguments["batch_size"], arguments["buffer_size"]
         if batch > buffer:
             raise ValueError(
@@ -291,6 +300,8 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         with self._frame_replay_warning_silenced():
             super()._setup_model()
         self._create_aliases()
+        if self.compile:
+            self.policy.compile_networks(inductor_options(self.device))
 
     @property
     def replay_buffer(self) -> ReplayBuffer | None:
@@ -361,6 +372,12 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
     def _measures_nd(self) -> bool:
         """Whether the next critic backward measures ND (every one by default: each steps ``S``)."""
         return True
+
+    def _begin_update(self) -> None:
+        """Called before each gradient step: with ``compile`` on CUDA, tells the CUDA graphs a new
+        iteration begins (the previous update's graph outputs may be overwritten)."""
+        if self.compile and self.device.type == "cuda":
+            th.compiler.cudagraph_mark_step_begin()
 
     def learn(
         self,

@@ -8,6 +8,7 @@ the constructor parameters saved with a model.
 
 from __future__ import annotations
 
+import operator
 from typing import Any, ClassVar
 
 from stable_baselines3.common.policies import BasePolicy
@@ -24,6 +25,8 @@ class ALIXPolicy(CheckedArguments, BasePolicy):
 
     default_arch: ClassVar[str]
     trained_networks: ClassVar[tuple[str, ...]]
+    # the heads the ``compile`` switch compiles (dotted attribute paths)
+    compiled_heads: ClassVar[tuple[str, ...]]
     constructor_attributes: ClassVar[tuple[str, ...]] = (
         "features_dim",
         "hidden_dim",
@@ -55,6 +58,17 @@ class ALIXPolicy(CheckedArguments, BasePolicy):
     def encoder_options(self, encoder_kwargs: dict[str, Any], **fixed: Any) -> dict[str, Any]:
         """``ALIXCnn`` kwargs: the architecture's default, ``encoder_kwargs``, then what the policy fixes."""
         return {"arch": self.default_arch, **encoder_kwargs, **fixed, "dual_step_in_backward": False}
+
+    def compile_networks(self, options: dict[str, Any]) -> None:
+        """``torch.compile`` every encoder's conv stack (:meth:`ALIXCnn.compile_stack`) and the
+        :attr:`compiled_heads`, each one static-shape graph with inductor ``options``
+        (:func:`sb3_alix.compiling.inductor_options`); names and ``state_dict`` stay as they are."""
+        compile_kwargs = {"fullgraph": True, "dynamic": False, "options": options}
+        for module in self.modules():
+            if isinstance(module, ALIXCnn):
+                module.compile_stack(**compile_kwargs)
+        for name in self.compiled_heads:
+            operator.attrgetter(name)(self).compile(**compile_kwargs)
 
     def set_training_mode(self, mode: bool) -> None:
         for name in self.trained_networks:

@@ -220,6 +220,7 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         self._update_learning_rate(self.policy.optimizer)
         losses = []
         for _ in range(gradient_steps):
+            self._begin_update()
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             self.policy.reset_noise()
             with regularization(self.policy, None if self.lix_in_target else False):

@@ -166,6 +166,7 @@ class DQNALIXPolicy(ALIXPolicy):
 
     default_arch = "atari"
     trained_networks = ("q_net", "q_net_target")
+    compiled_heads = ("q_net.head", "q_net_target.head")
     constructor_attributes = (
         *ALIXPolicy.constructor_attributes,
         "dueling",

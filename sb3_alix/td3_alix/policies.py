@@ -187,6 +187,7 @@ class TD3ALIXPolicy(ALIXPolicy):
     critic_target: DrQCritic
     default_arch = "drqv2"
     trained_networks = ("encoder", "actor", "critic")
+    compiled_heads = ("actor", "critic", "critic_target")
     constructor_attributes = (*ALIXPolicy.constructor_attributes, "q_heads", "q_head_init")
     argument_choices = {"q_heads": Q_HEAD_LAYOUTS, "q_head_init": tuple(Q_HEAD_GAINS)}
 

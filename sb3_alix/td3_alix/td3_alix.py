@@ -171,6 +171,7 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
         critic_losses, actor_losses, q_means = [], [], []
         target_regularization = None if self.lix_in_target else False
         for _ in range(gradient_steps):
+            self._begin_update()
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
 

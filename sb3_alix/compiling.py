@@ -1,0 +1,68 @@
+"""The opt-in ``compile`` switch of our agents: their networks under ``torch.compile`` (inductor).
+
+What is compiled (``ALIXPolicy.compile_networks``): each encoder's conv stack with its regularisers
+(convs, ReLUs, the LIX mixing; the ND probe after it stays eager, so its backward still measures ND and
+hands it to the agent's explicit dual step) and the heads (TD3ALIX: actor, critic, critic target;
+DQNALIX: both Q heads). Each is one graph without breaks (``fullgraph=True``). The rest of an update
+(the losses, the optimizer steps, ND and the dual step of ``S``) runs eagerly as without the switch.
+
+* On a CPU inductor writes fused C++ (it needs a C++ compiler). The LIX mixing is the custom op
+  ``sb3_alix::lix_mix``, called from the graph as it is, so it mixes bitwise as eager.
+* On CUDA it writes Triton kernels, and the compiled parts replay captured CUDA graphs (inductor's
+  ``triton.cudagraphs``, what ``mode="reduce-overhead"`` sets); there the mixing is the matrix form,
+  which reads the shift on the device.
+* Random draws (the shifts, the target noise) come from torch's own generator (``fallback_random``),
+  so a seeded compiled run draws what the eager one draws.
+
+Shapes are static: a network compiles once per input shape and mode it meets (acting on one
+observation, updates on a batch, evaluation), the first call of each taking seconds to a minute.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import torch as th
+
+__all__ = ["check_compile", "inductor_options"]
+
+
+def inductor_options(device: th.device) -> dict[str, Any]:
+    """The options every compiled network of an agent on ``device`` is compiled with."""
+    options: dict[str, Any] = {"fallback_random": True}
+    if device.type == "cuda":
+        options["triton.cudagraphs"] = True
+    return options
+
+
+def check_compile(device: th.device, name: str = "compile") -> None:
+    """One ``ValueError`` line naming the switch where inductor cannot compile for ``device``: an
+    unsupported Python, no C++ compiler (CPU), no Triton (CUDA) or another device type."""
+    prefix = f"{name} = True: torch.compile"
+    if not th._dynamo.is_dynamo_supported():
+        raise ValueError(
+            f"{prefix} does not support Python {sys.version.split()[0]} in torch {th.__version__}; "
+            f"leave {name} off"
+        )
+    if device.type == "cpu":
+        from torch._inductor.cpp_builder import get_cpp_compiler
+
+        try:
+            get_cpp_compiler()
+        except Exception as error:  # inductor's InvalidCxxCompiler, or an OS error running it
+            reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise ValueError(
+                f"{prefix} needs a C++ compiler on the CPU and found none ({reason}); install g++ "
+                f"(or point CXX at one) or leave {name} off"
+            ) from None
+    elif device.type == "cuda":
+        from torch.utils._triton import has_triton
+
+        if not has_triton():
+            raise ValueError(
+                f"{prefix} needs Triton on CUDA and this torch has none (pip install triton, matching "
+                f"torch {th.__version__}), or leave {name} off"
+            )
+    else:
+        raise ValueError(f"{prefix} runs on 'cpu' or 'cuda' devices, not {device.type!r}; leave {name} off")
