@@ -1,26 +1,31 @@
-"""Cost of one TD3ALIX update, float32 and fast path, against the same agent without a regulariser,
-a hand-written plain-PyTorch DrQ-v2 update of the same networks and stock SB3 TD3.
+"""Cost of one TD3ALIX update, eager and compiled, float32 and fast path, against the same agent
+without a regulariser, a hand-written plain-PyTorch DrQ-v2 update of the same networks and stock SB3 TD3.
 
-    python benchmarks/bench_td3.py [--batch 256] [--repeats 5] [--hidden-dim 1024] [--device cpu]
+    python benchmarks/bench_td3.py [--env dmc-cheetah-run] [--rows eager,fast,compiled,compiled-fast]
+                                   [--batch 256] [--repeats 5] [--hidden-dim 1024] [--device cpu]
                                    [--no-retain]
 
-Every agent trains on 9x84x84 observations and 6-d actions (dmc-cheetah-run's spaces) from a replay
-of the same size filled with random transitions (episodes of 100 steps); updates are interleaved
-round-robin so machine noise hits all alike, and each timed call is 2 updates (SB3 TD3 updates its
-actor every second step). Rows:
+Every agent trains on the observation and action spaces of ``--env`` (dmc-cheetah-run: 9x84x84
+pixels, 6-d actions; ``pixel-reach`` for a cheap run) from a replay of the same size filled with
+random transitions (episodes of 100 steps); updates are interleaved round-robin so machine noise
+hits all alike, and each timed call is 2 updates (SB3 TD3 updates its actor every second step).
+Rows, chosen by ``--rows`` (:data:`VARIANTS`; default all):
 
-* ``td3_alix`` / ``td3_noaug``: float32, and the fast path (``precision="bf16"``,
-  ``channels_last=True``; for ``td3_alix`` also each lever alone). ``td3_noaug`` evaluates both Q
-  heads as one batched ensemble (``q_heads="ensemble"``), as does ``td3_alix`` (its preset's).
-* ``plain PyTorch DrQ-v2``: :func:`plain_update`, no SB3: the same conv encoder without a
-  regulariser, trunks ``Linear -> LayerNorm -> Tanh``, actor, both Q heads as one ``baddbmm``
-  ensemble, Adam, 3-step TD target, Polyak-averaged critic target; its batch is gathered from numpy
-  arrays of episode frames (DrQ-v2's replay layout) and copied to the device.
-* ``SB3 TD3('CnnPolicy')``: stock SB3 (NatureCNN, 400-300 heads, 1-step target).
+* ``td3_alix`` / ``td3_noaug`` in each chosen variant: ``eager`` (float32), ``fast`` (the fast
+  path: ``precision="bf16"``, ``channels_last=True``), ``compiled`` (``compile=True``, float32) and
+  ``compiled-fast`` (both). ``td3_noaug`` evaluates both Q heads as one batched ensemble
+  (``q_heads="ensemble"``), as does ``td3_alix`` (its preset's).
+* with ``eager``, ``plain PyTorch DrQ-v2``: :func:`plain_update`, no SB3: the same conv encoder
+  without a regulariser, trunks ``Linear -> LayerNorm -> Tanh``, actor, both Q heads as one
+  ``baddbmm`` ensemble, Adam, 3-step TD target, Polyak-averaged critic target; its batch is
+  gathered from numpy arrays of episode frames (DrQ-v2's replay layout) and copied to the device;
+  and ``SB3 TD3('CnnPolicy')``: stock SB3 (NatureCNN, 400-300 heads, 1-step target; not on
+  pixel-reach's 32x32 images, below NatureCNN's 36).
 
-Prints ms per update with the ratio to float32 ``td3_noaug``, then the targets as ratios of median
-times: fast-path ``td3_alix`` <= 0.65x float32 ``td3_alix``; float32 ``td3_alix`` <= 1.15x float32
-``td3_noaug``; float32 ``td3_noaug`` <= 1.00x the plain-PyTorch update. The allocator setting of
+Prints ms per update (median) with the ratio to ``td3_noaug`` (float32; else the first variant) and the dispatches
+per update (:func:`timing.dispatches`: top-level aten ops, and the kernels compiled graphs launch),
+counted on one call after the warm-up; then each compiled row's first call (compiling included), in
+seconds; then the targets (:data:`TARGETS`) whose rows ran. The allocator setting of
 :func:`sb3_alix.fast_path.retain_freed_memory` is applied first (``--no-retain``: glibc's default);
 the header says which.
 """
@@ -37,7 +42,15 @@ import torch as th
 import torch.nn.functional as F
 from stable_baselines3 import TD3
 from stable_baselines3.common.logger import configure
-from timing import allocator_setting, check_positive, machine, print_ratio_table, print_targets, synced
+from timing import (
+    allocator_setting,
+    check_positive,
+    dispatches,
+    machine,
+    print_ratio_table,
+    print_targets,
+    synced,
+)
 from torch import nn
 
 import sb3_alix.envs  # noqa: F401
@@ -45,12 +58,57 @@ from sb3_alix.td3_alix import TD3ALIX, TD3NoAug
 
 EPISODE = 100  # steps per episode of the random replay
 FILLED = 600  # transitions in every replay
+NATURE_CNN_MIN = 36  # the smallest image SB3's NatureCNN (8x8/4, 4x4/2, 3x3/1 convs) takes
 FAST = dict(precision="bf16", channels_last=True)
-TARGETS = (  # (row, over row, bound on the ratio of their median times)
-    ("td3_alix bf16 + channels_last", "td3_alix float32", 0.65),
-    ("td3_alix float32", "td3_noaug float32", 1.15),
-    ("td3_noaug float32", "plain PyTorch DrQ-v2", 1.00),
+COMPILED = dict(compile=True)
+VARIANTS = {  # --rows name: (the rows' name after the agent's, the agent's switches)
+    "eager": ("float32", {}),
+    "fast": ("bf16 + channels_last", FAST),
+    "compiled": ("compiled float32", COMPILED),
+    "compiled-fast": ("compiled bf16 + channels_last", {**COMPILED, **FAST}),
+}
+TARGETS = (  # (what is compared: "ms" or "dispatches", row, over row, bound on the ratio of the rows')
+    ("ms", "td3_alix bf16 + channels_last", "td3_alix float32", 0.65),
+    ("ms", "td3_alix float32", "td3_noaug float32", 1.15),
+    ("ms", "td3_noaug float32", "plain PyTorch DrQ-v2", 1.00),
+    ("ms", "td3_alix compiled float32", "td3_alix float32", 0.80),
+    ("ms", "td3_alix compiled float32", "td3_noaug compiled float32", 1.10),
+    ("dispatches", "td3_alix compiled float32", "td3_alix float32", 0.25),
+    ("dispatches", "td3_alix float32", "td3_noaug float32", 1.30),
 )
+
+
+def target_name(what: str, row: str, over: str) -> str:
+    return f"{'dispatches: ' if what == 'dispatches' else ''}{row} / {over}"
+
+
+def targets(measured: dict[str, dict[str, float]]) -> list[tuple[str, float, str, float]]:
+    """The :data:`TARGETS` whose rows ran, as ``print_targets`` takes them; ``measured``: per row, the
+    median seconds (``"ms"``) and the dispatches per update (``"dispatches"``)."""
+    return [
+        (target_name(what, row, over), measured[what][row] / measured[what][over], "<=", bound)
+        for what, row, over, bound in TARGETS
+        if row in measured[what] and over in measured[what]
+    ]
+
+
+def rows(text: str) -> tuple[str, ...]:
+    """``--rows``: a comma list of :data:`VARIANTS` names."""
+    names = tuple(text.split(","))
+    if any(name not in VARIANTS for name in names) or len(set(names)) < len(names):
+        raise argparse.ArgumentTypeError(
+            f"must be a comma list of distinct {', '.join(VARIANTS)}, got {text!r}"
+        )
+    return names
+
+
+def env_id(text: str) -> str:
+    """``--env``: a registered gymnasium id."""
+    if text not in gym.registry:
+        raise argparse.ArgumentTypeError(
+            f"must be a registered env id (dmc-cheetah-run, pixel-reach...), got {text!r}"
+        )
+    return text
 
 
 def fill(model, n: int, rng: np.random.Generator) -> None:
@@ -223,24 +281,35 @@ def plain_update(agent: PlainDrQV2, replay: EpisodeReplay, batch: int, device: s
 
 
 # ----------------------------------------------------------------------------------------------
-def sb3_agents(env: gym.Env, batch: int, hidden_dim: int, device: str) -> dict[str, object]:
+def sb3_agents(
+    env: gym.Env, batch: int, hidden_dim: int, device: str, variants: tuple[str, ...]
+) -> dict[str, object]:
+    """``td3_alix`` and ``td3_noaug`` in each of ``variants``, then with ``eager`` SB3's TD3 (on images
+    NatureCNN takes; else one line printed)."""
     common = dict(buffer_size=1000, learning_starts=0, batch_size=batch, seed=0, device=device)
     alix = dict(common, policy_kwargs=dict(hidden_dim=hidden_dim))
     noaug = dict(common, policy_kwargs=dict(hidden_dim=hidden_dim, q_heads="ensemble"))
-    return {
-        "td3_alix float32": TD3ALIX("CnnPolicy", env, **alix),
-        "td3_alix bf16 + channels_last": TD3ALIX("CnnPolicy", env, **alix, **FAST),
-        "td3_alix bf16": TD3ALIX("CnnPolicy", env, **alix, precision="bf16"),
-        "td3_alix channels_last": TD3ALIX("CnnPolicy", env, **alix, channels_last=True),
-        "td3_noaug float32": TD3NoAug("CnnPolicy", env, **noaug),
-        "td3_noaug bf16 + channels_last": TD3NoAug("CnnPolicy", env, **noaug, **FAST),
-        "SB3 TD3('CnnPolicy')": TD3("CnnPolicy", env, **common),
-    }
+    agents: dict[str, object] = {}
+    for key, cls, kwargs in (("td3_alix", TD3ALIX, alix), ("td3_noaug", TD3NoAug, noaug)):
+        for variant in variants:
+            label, switches = VARIANTS[variant]
+            agents[f"{key} {label}"] = cls("CnnPolicy", env, **kwargs, **switches)
+    if "eager" not in variants:
+        return agents
+    if min(env.observation_space.shape[1:]) >= NATURE_CNN_MIN:
+        agents["SB3 TD3('CnnPolicy')"] = TD3("CnnPolicy", env, **common)
+    else:
+        print(f"SB3 TD3('CnnPolicy') skipped: its NatureCNN needs images of >= {NATURE_CNN_MIN} px")
+    return agents
 
 
 def arguments(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line, checked (``argv``: ``sys.argv[1:]`` if ``None``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", type=env_id, default="dmc-cheetah-run", help="its spaces (dmc-cheetah-run)")
+    parser.add_argument(
+        "--rows", type=rows, default=tuple(VARIANTS), help=f"comma list of {', '.join(VARIANTS)}"
+    )
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--hidden-dim", type=int, default=1024, help="actor and Q MLP width (1024)")
@@ -255,8 +324,8 @@ def main() -> None:
     args = arguments()
     allocator = allocator_setting(retain=not args.no_retain)
     th.manual_seed(0)
-    env = gym.make("dmc-cheetah-run")
-    agents = sb3_agents(env, args.batch, args.hidden_dim, args.device)
+    env = gym.make(args.env)
+    agents = sb3_agents(env, args.batch, args.hidden_dim, args.device, args.rows)
     calls: dict[str, Callable[[], None]] = {}
     for name, model in agents.items():
         fill(model, FILLED, np.random.default_rng(0))
@@ -264,30 +333,38 @@ def main() -> None:
         # SB3 TD3 updates its actor every policy_delay=2 critic updates: time 2 of its steps
         # per 2 of ours so both include the same number of actor updates
         calls[name] = lambda model=model: model.train(gradient_steps=2, batch_size=args.batch)
-    rng = np.random.default_rng(0)
-    plain = PlainDrQV2(env.observation_space.shape, env.action_space.shape[0], args.hidden_dim).to(
-        args.device
-    )
-    replay = EpisodeReplay(FILLED // EPISODE, env.observation_space.shape, env.action_space.shape[0], rng)
-    calls["plain PyTorch DrQ-v2"] = lambda: [
-        plain_update(plain, replay, args.batch, args.device) for _ in range(2)
-    ]
+    if "eager" in args.rows:
+        rng = np.random.default_rng(0)
+        shape, action_dim = env.observation_space.shape, env.action_space.shape[0]
+        plain = PlainDrQV2(shape, action_dim, args.hidden_dim).to(args.device)
+        replay = EpisodeReplay(FILLED // EPISODE, shape, action_dim, rng)
+        calls["plain PyTorch DrQ-v2"] = lambda: [
+            plain_update(plain, replay, args.batch, args.device) for _ in range(2)
+        ]
 
+    first = {name: synced(args.device, call) for name, call in calls.items()}  # warm-up; compiles
+    counts = {name: dispatches(call) / 2 for name, call in calls.items()}
     times: dict[str, list[float]] = {name: [] for name in calls}
-    for call in calls.values():
-        synced(args.device, call)  # warm-up
     for _ in range(args.repeats):
         for name, call in calls.items():
             times[name].append(synced(args.device, call) / 2)
     title = (
-        f"ms per update, batch {args.batch}, MLPs {args.hidden_dim} wide, {machine(args.device)}; {allocator}"
+        f"ms and dispatches per update, {args.env}'s spaces, batch {args.batch}, MLPs {args.hidden_dim} "
+        f"wide, {machine(args.device)}; {allocator}"
     )
-    print_ratio_table(title, times, baseline="td3_noaug float32", label="agent")
-    median = {name: statistics.median(samples) for name, samples in times.items()}
-    print()
-    print_targets(
-        [(f"{row} / {over}", median[row] / median[over], "<=", bound) for row, over, bound in TARGETS]
-    )
+    baseline = "td3_noaug float32" if "eager" in args.rows else f"td3_noaug {VARIANTS[args.rows[0]][0]}"
+    print_ratio_table(title, times, baseline=baseline, label="agent", counts=counts)
+    compiled = [name for name in calls if " compiled " in name]  # the names VARIANTS gives them
+    if compiled:
+        print()
+        print("compile time: first call (2 updates, compiling included), s")
+        for name in compiled:
+            print(f"{name:<40}{first[name]:>8.1f}")
+    ms = {name: statistics.median(samples) for name, samples in times.items()}
+    found = targets({"ms": ms, "dispatches": counts})
+    if found:
+        print()
+        print_targets(found)
 
 
 if __name__ == "__main__":

@@ -1,16 +1,34 @@
-"""What every benchmark shares: timing a call on a device, and the table of median ms and ratios."""
+"""What every benchmark shares: timing a call on a device, counting its dispatches, and the table of
+median ms and ratios.
+
+Importing it sets ``torch._inductor.config.cpp.enable_kernel_profile``, so that every C++ kernel a
+model compiled afterwards launches is a profiler event :func:`dispatches` can count, and raises
+dynamo's recompile limit (8 graphs per function): a benchmark's compiled agents share their networks'
+functions, and each compiles them once per input shape and mode (acting, update, TD target).
+"""
 
 from __future__ import annotations
 
 import argparse
 import platform
+import re
 import statistics
 import time
 from collections.abc import Callable
 
 import torch as th
+from torch._dynamo import config as dynamo_config
+from torch._inductor import config as inductor_config
+from torch.profiler import ProfilerActivity, profile
 
 from sb3_alix.fast_path import retain_freed_memory
+
+inductor_config.cpp.enable_kernel_profile = True
+dynamo_config.recompile_limit = 64
+KERNEL = re.compile(r"(graph_\d+_)?cpp_|triton_")
+"""Profiler events of compiled kernels: inductor's C++ kernels on the CPU (``graph_0_cpp_fused_relu_1``),
+the launch of its Triton kernels on CUDA (``triton_poi_fused_add_0``)."""
+GRAPH_LAUNCH = "cudaGraphLaunch"
 
 
 def synced(device: str, fn: Callable, *args) -> float:
@@ -24,15 +42,51 @@ def synced(device: str, fn: Callable, *args) -> float:
     return time.perf_counter() - start
 
 
-def print_ratio_table(title: str, times: dict[str, list[float]], baseline: str, label: str) -> None:
-    """``times`` maps a row name to its measured seconds; ratios are medians over ``baseline``'s."""
+def _dispatch(event) -> bool:
+    name = event.name
+    return event.device_type == th.autograd.DeviceType.CPU and (
+        name.startswith("aten::") or KERNEL.match(name) is not None or name == GRAPH_LAUNCH
+    )
+
+
+def dispatches(fn: Callable[[], object]) -> int:
+    """How many ops and kernels ``fn()`` dispatches, counted under ``torch.profiler``: its top-level
+    aten ops (no aten op above them: an op's inner ops do not count; a custom op such as
+    ``sb3_alix::lix_mix`` is not one, the aten ops it calls are) and the kernels its compiled graphs
+    launch (a fused C++ or Triton kernel is one, a replayed CUDA graph one ``cudaGraphLaunch``). On a
+    GPU each of them costs a launch, whatever its FLOPs."""
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if th.cuda.is_available() else [])
+    with profile(activities=activities) as prof:
+        fn()
+    count = 0
+    for event in prof.events():
+        parent = event.cpu_parent
+        while parent is not None and not _dispatch(parent):
+            parent = parent.cpu_parent
+        count += _dispatch(event) and parent is None
+    return count
+
+
+def print_ratio_table(
+    title: str,
+    times: dict[str, list[float]],
+    baseline: str,
+    label: str,
+    counts: dict[str, float] | None = None,
+) -> None:
+    """``times`` maps a row name to its measured seconds; ratios are medians over ``baseline``'s;
+    ``counts``: a column of dispatches per call (:func:`dispatches`) for the rows it has."""
     base = statistics.median(times[baseline])
     width = max(30, *(len(name) + 2 for name in times))
     print(title)
-    print(f"{label:<{width}}{'ms (median)':>12}{'x ' + baseline.split(' ')[0]:>14}")
+    extra = f"{'dispatches':>12}" if counts is not None else ""
+    print(f"{label:<{width}}{'ms (median)':>12}{'x ' + baseline.split(' ')[0]:>14}{extra}")
     for name, samples in times.items():
         median = statistics.median(samples)
-        print(f"{name:<{width}}{median * 1000:>12.1f}{median / base:>14.2f}")
+        row = f"{name:<{width}}{median * 1000:>12.1f}{median / base:>14.2f}"
+        if counts is not None and name in counts:
+            row += f"{counts[name]:>12.0f}"
+        print(row)
 
 
 def print_targets(targets: list[tuple[str, float, str, float]]) -> None:

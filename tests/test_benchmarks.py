@@ -23,7 +23,7 @@ sys.path.insert(0, str(BENCH))  # the scripts import each other (timing, bench_t
 import bench_e2e  # noqa: E402
 import bench_td3  # noqa: E402
 import profile_update  # noqa: E402
-from timing import print_targets  # noqa: E402
+from timing import dispatches, print_targets  # noqa: E402
 
 SMALL = dict(buffer_size=300, learning_starts=0, batch_size=8, seed=0, policy_kwargs=dict(hidden_dim=32))
 
@@ -106,6 +106,40 @@ def test_print_targets_says_whether_each_is_met(capsys):
 
 
 # ------------------------------------------------------------------------------------------------
+# The dispatch counter, on examples counted by hand
+# ------------------------------------------------------------------------------------------------
+@th.library.custom_op("test_benchmarks::twice_plus_one", mutates_args=())
+def twice_plus_one(x: th.Tensor) -> th.Tensor:
+    return x * 2 + 1  # two aten ops inside a custom one
+
+
+@twice_plus_one.register_fake
+def _(x: th.Tensor) -> th.Tensor:
+    return th.empty_like(x)
+
+
+def three_ops(x: th.Tensor) -> th.Tensor:
+    return ((x + 1) * 2).relu()  # add (its scalar wrapped by an inner aten::to), mul, relu
+
+
+def mm_then_pointwise(x: th.Tensor) -> th.Tensor:
+    return (th.mm(x, x) + 1).relu().sum()
+
+
+def test_dispatches_counts_top_level_aten_ops_and_the_kernels_compiled_graphs_launch():
+    x = th.randn(16, 16)
+    assert dispatches(lambda: three_ops(x)) == 3
+    assert dispatches(lambda: twice_plus_one(x).relu()) == 3  # mul and add inside the custom op, relu
+    assert dispatches(lambda: mm_then_pointwise(x)) == 4
+    fused, with_mm, custom = (th.compile(f) for f in (three_ops, mm_then_pointwise, twice_plus_one))
+    for compiled in (fused, with_mm, custom):
+        compiled(x)  # compiles
+    assert dispatches(lambda: fused(x)) == 1  # one fused C++ kernel
+    assert dispatches(lambda: with_mm(x)) == 2  # aten::mm (an extern kernel), then one fused kernel
+    assert dispatches(lambda: custom(x)) == 2  # the graph calls the custom op as it is
+
+
+# ------------------------------------------------------------------------------------------------
 # profile_update's attribution
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("fast", [{}, dict(precision="bf16", channels_last=True)], ids=["float32", "fast"])
@@ -150,19 +184,61 @@ def test_bench_e2e_refuses_updates_that_do_not_split_into_the_repeats(capsys):
     assert "--batch must be >= 1, got 0" in capsys.readouterr().err
 
 
-def test_gpu_check_parses_bounds_its_time_and_passes_valid_flags():
-    script = BENCH / "gpu_check.sh"
-    subprocess.run(["bash", "-n", str(script)], check=True)
-    text = script.read_text()
-    assert "set -euo pipefail" in text
-    steps = [line.split() for line in text.splitlines() if "benchmarks/" in line and '"$PY"' in line]
-    assert [step[3] for step in steps] == ["benchmarks/bench_td3.py", "benchmarks/bench_e2e.py"]
-    for step in steps:
-        assert step[0] == "timeout", step
-    assert sum(int(step[1]) for step in steps) < 8 * 60
-    # the flags each step passes are the script's own
-    bench_td3.arguments(shlex.split(" ".join(steps[0][4:])))
-    bench_e2e.arguments(shlex.split(" ".join(steps[1][4:])))
+@pytest.mark.parametrize("script", [bench_td3, bench_e2e], ids=["bench_td3", "bench_e2e"])
+def test_the_benchmarks_take_rows_and_an_env_and_refuse_others_in_one_line(script, capsys):
+    args = script.arguments(["--env", "pixel-reach", "--rows", "compiled-fast,eager"])
+    assert (args.env, args.rows) == ("pixel-reach", ("compiled-fast", "eager"))
+    assert script.arguments([]).rows == ("eager", "fast", "compiled", "compiled-fast")
+    for flag, value, message in [
+        ("--rows", "eager,jit", "must be a comma list of distinct eager, fast, compiled, compiled-fast"),
+        ("--rows", "fast,fast", "must be a comma list of distinct"),
+        ("--env", "dmc-cheetah-walk", "must be a registered env id"),
+    ]:
+        with pytest.raises(SystemExit):
+            script.arguments([flag, value])
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert f"argument {flag}: {message}" in err and repr(value) in err, err
+
+
+def test_bench_td3_targets_are_the_ratios_of_the_rows_that_ran():
+    ms = {"td3_alix float32": 2.5, "td3_noaug float32": 2.0, "td3_alix compiled float32": 1.5}
+    counts = {"td3_alix float32": 1000, "td3_noaug float32": 500, "td3_alix compiled float32": 200}
+    found = bench_td3.targets({"ms": ms, "dispatches": counts})
+    assert found == [
+        ("td3_alix float32 / td3_noaug float32", 1.25, "<=", 1.15),
+        ("td3_alix compiled float32 / td3_alix float32", 0.6, "<=", 0.80),
+        ("dispatches: td3_alix compiled float32 / td3_alix float32", 0.2, "<=", 0.25),
+        ("dispatches: td3_alix float32 / td3_noaug float32", 2.0, "<=", 1.30),
+    ]
+
+
+def test_bench_e2e_names_the_fastest_switch_set_of_td3_alix():
+    rate = {"td3_alix float32": 2.0, "td3_alix compiled float32": 6.0, "td3_noaug float32": 9.0}
+    assert bench_e2e.targets(rate) == [
+        ("fastest switch set (td3_alix compiled float32) frames/s / float32", 3.0, ">=", 2.6)
+    ]
+    rate["td3_alix bf16 + channels_last"] = 1.0
+    assert bench_e2e.targets({**rate, "td3_alix compiled float32": 1.5}) == [
+        ("td3_alix bf16 + channels_last frames/s / float32", 0.5, ">=", 1.5),
+        ("fastest switch set (td3_alix float32) frames/s / float32", 1.0, ">=", 2.6),
+    ]
+
+
+def test_gpu_check_bounds_its_time_and_passes_the_benchmarks_valid_flags():
+    listed = subprocess.run(
+        ["bash", str(BENCH / "gpu_check.sh"), "--dry-run"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    steps = [line.split("\t") for line in listed.splitlines()]  # limit, name, command
+    assert sum(int(limit) for limit, *_ in steps) < 8 * 60
+    scripts = {"bench_td3.py": bench_td3, "bench_e2e.py": bench_e2e}
+    benches = [shlex.split(command)[1:] for *_, command in steps if "benchmarks/bench_" in command]
+    assert {Path(bench[0]).name for bench in benches} == set(scripts), listed
+    for bench in benches:  # the flags each step passes are the script's own
+        scripts[Path(bench[0]).name].arguments(bench[1:])
 
 
 def test_bench_layers_critic_part_runs():
@@ -171,31 +247,98 @@ def test_bench_layers_critic_part_runs():
 
 
 # ------------------------------------------------------------------------------------------------
-# The other scripts at a tiny size: 30-60 s each on two shared cores
+# The scripts at a tiny size on the fixture env (compiling rows, and DMC's, marked slow)
 # ------------------------------------------------------------------------------------------------
-@pytest.mark.slow
-def test_bench_td3_prints_every_row_and_the_targets():
-    out = run_script("bench_td3.py", "--batch", "8", "--repeats", "1", "--hidden-dim", "32")
-    rows = row_names(out)
-    for name in (
+TINY = ("--env", "pixel-reach", "--batch", "8", "--hidden-dim", "32")
+
+
+def assert_td3_targets(out: str, expected: list[tuple[str, str, str]]) -> None:
+    """Exactly the ``expected`` :data:`bench_td3.TARGETS` lines ``(what, row, over)`` are printed."""
+    printed = re.findall(r"^(.+?)\s+\d+\.\d\d  target <= (\d\.\d\d)  (?:met|NOT met)$", out, re.M)
+    bounds = {bench_td3.target_name(w, r, o): f"{b:.2f}" for w, r, o, b in bench_td3.TARGETS}
+    assert printed == [(bench_td3.target_name(*t), bounds[bench_td3.target_name(*t)]) for t in expected], out
+
+
+def table_rows(out: str) -> dict[str, list[str]]:
+    """The rows of the ms table: the name, then the numbers (ms, ratio, dispatches)."""
+    table = out.split("\nagent", 1)[1].split("\n\n", 1)[0].splitlines()[1:]
+    return {
+        name: numbers.split() for name, numbers in (re.match(r"(.+?)\s{2,}(\d.*)", r).groups() for r in table)
+    }
+
+
+def test_bench_td3_on_the_fixture_env_prints_ms_dispatches_and_targets_of_eager_and_fast_rows():
+    out = run_script("bench_td3.py", *TINY, "--repeats", "1", "--rows", "eager,fast")
+    assert "pixel-reach's spaces, batch 8" in out
+    assert "SB3 TD3('CnnPolicy') skipped: its NatureCNN needs images of >= 36 px" in out
+    rows = table_rows(out)
+    assert list(rows) == [
         "td3_alix float32",
         "td3_alix bf16 + channels_last",
-        "td3_alix bf16",
-        "td3_alix channels_last",
         "td3_noaug float32",
         "td3_noaug bf16 + channels_last",
-        "SB3 TD3('CnnPolicy')",
         "plain PyTorch DrQ-v2",
-    ):
-        assert name in rows, out
-    for row, over, bound in bench_td3.TARGETS:
-        assert re.search(rf"^{re.escape(f'{row} / {over}')}\s+\d+\.\d\d  target <= {bound:.2f}", out, re.M), (
-            out
-        )
+    ], out
+    counts = {name: int(numbers[2]) for name, numbers in rows.items()}  # whole dispatches per update
+    assert counts["td3_alix float32"] > counts["td3_noaug float32"] > 100, out
+    assert "compile time" not in out
+    assert_td3_targets(
+        out,
+        [
+            ("ms", "td3_alix bf16 + channels_last", "td3_alix float32"),
+            ("ms", "td3_alix float32", "td3_noaug float32"),
+            ("ms", "td3_noaug float32", "plain PyTorch DrQ-v2"),
+            ("dispatches", "td3_alix float32", "td3_noaug float32"),
+        ],
+    )
 
 
 @pytest.mark.slow
-def test_bench_e2e_prints_frames_per_second_of_each_agent_and_the_target():
+def test_bench_td3_prints_the_compiled_rows_their_compile_time_and_target():
+    out = run_script("bench_td3.py", *TINY, "--repeats", "1", "--rows", "compiled")
+    rows = table_rows(out)
+    assert list(rows) == ["td3_alix compiled float32", "td3_noaug compiled float32"], out
+    assert all(int(numbers[2]) > 0 for numbers in rows.values()), out
+    compile_times = out.split("compile time: first call (2 updates, compiling included), s\n", 1)[1]
+    for name in rows:
+        assert re.search(rf"^{re.escape(name)}\s+\d+\.\d$", compile_times, re.M), out
+    assert_td3_targets(out, [("ms", "td3_alix compiled float32", "td3_noaug compiled float32")])
+
+
+@pytest.mark.slow
+def test_bench_td3_prints_the_sb3_row_on_dmc():
+    out = run_script(
+        "bench_td3.py", "--batch", "8", "--repeats", "1", "--hidden-dim", "32", "--rows", "eager"
+    )
+    assert "SB3 TD3('CnnPolicy')" in table_rows(out), out
+
+
+E2E_TINY = (*TINY, "--updates", "2", "--repeats", "1", "--learning-starts", "10")
+
+
+def test_bench_e2e_on_the_fixture_env_prints_frames_per_second_and_the_targets():
+    out = run_script("bench_e2e.py", *E2E_TINY, "--rows", "eager,fast")
+    assert "4 frames per agent" in out  # 2 updates x 2 agent steps x pixel-reach's action repeat 1
+    assert list(table_rows(out)) == list(bench_e2e.agents(("eager", "fast"))), out
+    assert re.search(
+        r"^td3_alix bf16 \+ channels_last frames/s / float32\s+\d+\.\d\d  target >= 1.50", out, re.M
+    )
+    assert re.search(
+        r"^fastest switch set \(td3_alix .+\) frames/s / float32\s+\d+\.\d\d  target >= 2.60", out, re.M
+    )
+
+
+@pytest.mark.slow
+def test_bench_e2e_runs_the_compiled_rows():
+    out = run_script("bench_e2e.py", *E2E_TINY, "--rows", "eager,compiled")
+    assert list(table_rows(out)) == list(bench_e2e.agents(("eager", "compiled"))), out
+    assert re.search(
+        r"^fastest switch set \(td3_alix .+\) frames/s / float32\s+\d+\.\d\d  target >= 2.60", out, re.M
+    )
+
+
+@pytest.mark.slow
+def test_bench_e2e_prints_frames_per_second_on_dmc():
     out = run_script(
         "bench_e2e.py",
         *(
@@ -210,10 +353,12 @@ def test_bench_e2e_prints_frames_per_second_of_each_agent_and_the_target():
             "--hidden-dim",
             "32",
         ),
+        *("--rows", "eager"),
     )
     assert "8 frames per agent" in out  # 2 updates x 2 agent steps x action repeat 2
-    assert set(bench_e2e.AGENTS) <= set(row_names(out)), out
-    assert re.search(r"frames/s / float32\s+\d+\.\d\d  target >= 1.50", out), out
+    assert re.search(
+        r"fastest switch set \(td3_alix float32\) frames/s / float32\s+1\.00  target >= 2.60", out
+    ), out
 
 
 @pytest.mark.slow

@@ -1,9 +1,12 @@
 """CUDA against the CPU: one update of TD3NoAug and DQNALIX, the LIX mix, ND and the dual step of S,
-replay batches through pinned memory, and one update of the bf16 fast path. All marked ``gpu``:
-skipped without CUDA (tests/conftest.py)."""
+replay batches through pinned memory, one update of the bf16 fast path, and the host synchronisations
+of a compiled update. All marked ``gpu``: skipped without CUDA (tests/conftest.py)."""
 
+import contextlib
 import copy
 import time
+import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -303,3 +306,36 @@ def test_td3_alix_update_on_cuda(fast):
 def test_dqn_alix_update_on_cuda(fast):
     model = small_dqn(CUDA, policy_kwargs=dict(hidden_dim=32), **fast)
     finite_update(model, ["train/loss"])
+
+
+# ------------------------------------------------------------------------------------------------
+# Host synchronisations of a compiled update
+# ------------------------------------------------------------------------------------------------
+@contextlib.contextmanager
+def host_syncs():
+    """The host synchronisations torch makes inside the block, each as ``file:line`` of the Python code
+    that made it. Torch's sync debug mode warns at each of its CUDA calls that block the host on the
+    device (a copy to pageable host memory, ``.item()``, ``.tolist()``, ``nonzero``, a stream sync) and
+    the warning names the Python line; a profiler's sync events would count them too, but not say
+    whose they are."""
+    syncs: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        th.cuda.set_sync_debug_mode("warn")
+        try:
+            yield syncs
+        finally:
+            th.cuda.set_sync_debug_mode("default")
+    syncs += [f"{Path(w.filename).name}:{w.lineno}" for w in caught if "synchronizing" in str(w.message)]
+
+
+def test_compiled_td3_alix_updates_read_the_device_only_to_log():
+    model = small_td3(CUDA, TD3ALIX, compile=True, policy_kwargs=dict(hidden_dim=32))
+    model.learn(FILL)
+    for _ in range(3):  # compiles, then inductor's CUDA graphs warm up, record, replay
+        model.train(gradient_steps=1, batch_size=BATCH)
+    th.cuda.synchronize()
+    with host_syncs() as syncs:
+        model.train(gradient_steps=3, batch_size=BATCH)
+    # one read of the logged scalars at the end of train() (record_updates), none per update
+    assert len(syncs) == 1 and syncs[0].startswith("log_keys.py:"), syncs
