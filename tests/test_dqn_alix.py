@@ -252,12 +252,13 @@ def test_paper_human_normalized_scores():
             id="bf16",
             marks=[pytest.mark.slow, pytest.mark.native_bf16],
         ),
+        pytest.param(dict(compile=True), id="compiled", marks=pytest.mark.slow),
     ],
 )
 def test_learns_the_fixture_task(fast_path):
     """pixel-reach-discrete, fixed goal, 4 stacked grayscale frames: uniform random actions score
     10.5 +- 7.5 and the scripted policy 41.6 per 50-step episode; 3000 steps (2500 updates) get > 25,
-    in float32 and with the fast path."""
+    in float32, with the fast path and compiled."""
     model = fixture_model(
         gamma=0.9,  # returns up to 10: inside C51's [-10, 10] support
         learning_rate=3e-4,

@@ -217,12 +217,13 @@ def test_bad_configurations_fail_clearly():
             id="bf16",
             marks=[pytest.mark.slow, pytest.mark.native_bf16],
         ),
+        pytest.param(dict(compile=True), id="compiled", marks=pytest.mark.slow),
     ],
 )
 def test_td3_alix_learns_the_fixture_task(fast_path, one_torch_thread):
     """pixel-reach with the goal at the centre: uniform random actions score 12.9 +- 4.6 and the
     scripted greedy policy 48.7 +- 0.6 (of 50). A-LIX must clearly beat random within 3000 steps,
-    in float32 and with the fast path: the mean over two seeds above 25. One seed is not enough:
+    in float32, with the fast path and compiled: the mean over two seeds above 25. One seed is not enough:
     single runs scored 25.4-35.8 in float32 and 20.3-36.1 with the fast path (seeds 0-3)."""
     env_kwargs = dict(random_goal=False)
     scores = []
