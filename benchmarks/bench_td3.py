@@ -22,10 +22,10 @@ Rows, chosen by ``--rows`` (:data:`VARIANTS`; default all):
   and ``SB3 TD3('CnnPolicy')``: stock SB3 (NatureCNN, 400-300 heads, 1-step target; not on
   pixel-reach's 32x32 images, below NatureCNN's 36).
 
-Prints ms per update (median) with the ratio to ``td3_noaug`` (float32; else the first variant) and the dispatches
-per update (:func:`timing.dispatches`: top-level aten ops, and the kernels compiled graphs launch),
-counted on one call after the warm-up; then each compiled row's first call (compiling included), in
-seconds; then the targets (:data:`TARGETS`) whose rows ran. The allocator setting of
+Prints ms per update (median) with the ratio to ``td3_noaug`` (float32; else the first variant) and
+the dispatches per update (:func:`timing.dispatches`: top-level aten ops, and the kernels compiled
+graphs launch), counted on one call after the warm-up; then each compiled row's first call
+(compiling included), in seconds; then the targets (:data:`TARGETS`) whose rows ran. The allocator setting of
 :func:`sb3_alix.fast_path.retain_freed_memory` is applied first (``--no-retain``: glibc's default);
 the header says which.
 """
