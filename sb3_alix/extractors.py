@@ -176,6 +176,12 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
         The layers are the encoder's own: parameters, ``S`` and the ``state_dict`` are unchanged."""
         self._compiled_stack = th.compile(self._regularised_convs, **compile_kwargs)
 
+    @property
+    def mixes_on_host(self) -> bool:
+        """Whether the stack holds a mixing layer (LIX, A-LIX, adaptive shifts) that, on a CPU, runs
+        as the custom op ``sb3_alix::lix_mix`` with the shift read on the host."""
+        return any(isinstance(m, LIX | AdaptiveRandomShift) for m in self.convs)
+
     def _regularised_convs(self, inputs: th.Tensor) -> th.Tensor:
         """The conv stack without its final ND probe."""
         for layer in self.convs[:-1]:

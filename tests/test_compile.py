@@ -15,8 +15,9 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
 
 import sb3_alix.envs  # noqa: F401  (env ids)
-from sb3_alix import DQNALIX, TD3ALIX
-from sb3_alix.compiling import check_compile
+from sb3_alix import DQNALIX, TD3ALIX, TD3NoAug
+from sb3_alix.compiling import check_compile, inductor_options
+from sb3_alix.extractors import ALIXCnn
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -56,6 +57,44 @@ def test_compiled_update_equals_eager(name):
     assert shifts[1] != initial and shifts[1] == pytest.approx(shifts[0], rel=1e-6)  # S moved, as eager
 
 
+@pytest.mark.parametrize("regularizer", ["alix", "none"])
+def test_compiled_conv_stack_equals_eager(regularizer):
+    """The encoder's conv stack compiled in one graph (``fullgraph``: a graph break fails), the ND probe
+    eager after it: the same maps, input gradients, measured ND and dual step as the eager encoder.
+    (An agent on a CPU compiles a mixing stack only on CUDA: see ``ALIXPolicy.compile_networks``.)"""
+    space = gym.spaces.Box(0, 255, (9, 32, 32), np.uint8)
+    obs = th.randint(0, 256, (8, 9, 32, 32), dtype=th.uint8)
+    results = []
+    for compile in (False, True):
+        th.manual_seed(0)
+        encoder = ALIXCnn(space, regularizer=regularizer, dual_step_in_backward=False)
+        if compile:
+            encoder.compile_stack(fullgraph=True, dynamic=False, options=inductor_options(th.device("cpu")))
+        maps = encoder.feature_maps(obs)
+        maps.square().sum().backward()
+        encoder.dual_step()
+        grads = [p.grad.clone() for p in encoder.convs.parameters()]
+        results.append((maps.detach(), grads, encoder.nd_probe.pop_mean_nd(), encoder.state_dict()))
+    (maps, grads, nd, state), (maps_c, grads_c, nd_c, state_c) = results
+    th.testing.assert_close(maps_c, maps, rtol=1e-5, atol=1e-6)
+    for grad_c, grad in zip(grads_c, grads, strict=True):
+        th.testing.assert_close(grad_c, grad, rtol=1e-4, atol=1e-5)
+    th.testing.assert_close(nd_c, nd, rtol=1e-5, atol=0)
+    assert state_c.keys() == state.keys()
+    for key in state:
+        th.testing.assert_close(state_c[key], state[key], rtol=1e-4, atol=1e-5)
+
+
+def test_agents_compile_what_gains():
+    """On a CPU: the heads always; a conv stack unless it mixes on the host (its op needs the host)."""
+    assert agent("td3_alix", True).encoder._compiled_stack is None
+    noaug = TD3NoAug("CnnPolicy", gym.make("pixel-reach"), compile=True, **TINY)
+    assert noaug.encoder._compiled_stack is not None
+    for model in (noaug, agent("dqn_alix", True)):
+        heads = model.policy.compiled_heads
+        assert heads and all(model.policy.get_submodule(h)._compiled_call_impl is not None for h in heads)
+
+
 def s_trajectory(compile: bool, updates: int) -> np.ndarray:
     """S after each of ``updates`` updates from a replay of 200 seeded random steps."""
     model = agent("td3_alix", compile, learning_starts=10_000)
@@ -84,7 +123,7 @@ def test_compiled_model_saves_loads_and_trains_on(tmp_path):
     model.learn(TINY["learning_starts"] + 4)
     model.save(tmp_path / "model")
     loaded = TD3ALIX.load(tmp_path / "model", env=gym.make("pixel-reach"))
-    assert loaded.compile and loaded.encoder._compiled_stack is not None  # compiled again on load
+    assert loaded.compile and loaded.actor._compiled_call_impl is not None  # compiled again on load
     for key, value in trained_state(model).items():
         assert th.equal(trained_state(loaded)[key], value), key
     obs = model.get_env().reset()
@@ -93,7 +132,7 @@ def test_compiled_model_saves_loads_and_trains_on(tmp_path):
     )
     loaded.learn(4, reset_num_timesteps=False)  # continues with a fresh buffer, then trains
     eager = TD3ALIX.load(tmp_path / "model", env=gym.make("pixel-reach"), custom_objects={"compile": False})
-    assert not eager.compile and eager.encoder._compiled_stack is None
+    assert not eager.compile and eager.actor._compiled_call_impl is None
 
 
 def test_compile_is_refused_without_a_cpp_compiler(monkeypatch):

@@ -60,12 +60,14 @@ class ALIXPolicy(CheckedArguments, BasePolicy):
         return {"arch": self.default_arch, **encoder_kwargs, **fixed, "dual_step_in_backward": False}
 
     def compile_networks(self, options: dict[str, Any]) -> None:
-        """``torch.compile`` every encoder's conv stack (:meth:`ALIXCnn.compile_stack`) and the
-        :attr:`compiled_heads`, each one static-shape graph with inductor ``options``
-        (:func:`sb3_alix.compiling.inductor_options`); names and ``state_dict`` stay as they are."""
+        """``torch.compile`` the :attr:`compiled_heads` and every encoder's conv stack
+        (:meth:`ALIXCnn.compile_stack`) that gains from it, each one static-shape graph with inductor
+        ``options`` (:func:`sb3_alix.compiling.inductor_options`); names and ``state_dict`` stay as they
+        are. On a CPU a stack that mixes (LIX, A-LIX, adaptive shifts) stays eager: its mixing op needs
+        the host, and inductor converts the map's layout around it (measured slower than eager)."""
         compile_kwargs = {"fullgraph": True, "dynamic": False, "options": options}
         for module in self.modules():
-            if isinstance(module, ALIXCnn):
+            if isinstance(module, ALIXCnn) and (self.device.type == "cuda" or not module.mixes_on_host):
                 module.compile_stack(**compile_kwargs)
         for name in self.compiled_heads:
             operator.attrgetter(name)(self).compile(**compile_kwargs)
