@@ -23,6 +23,8 @@ import sb3_alix  # noqa: F401  (env ids)
 from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.envs.dmc import SETTOTALMASS_WARNING
 from sb3_alix.runs import enjoy, record_video
+from sb3_alix.runs.zoo import zoo_help
+from sb3_alix.td3_alix import TD3ALIX
 
 TINY = dict(
     buffer_size=200, learning_starts=24, batch_size=8, policy_kwargs=dict(features_dim=16, hidden_dim=32)
@@ -151,16 +153,29 @@ def test_no_hub_download_without_f(tmp_path, monkeypatch, capsys):
     assert "huggingface" not in out.lower()
 
 
+PROBE = """import importlib, sys
+status = importlib.import_module(sys.argv[1]).main(sys.argv[2:])
+print("dm_control imported:", "dm_control" in sys.modules)
+sys.exit(status)"""
+
+
 @pytest.mark.parametrize(
     ("command", "algo"), [("sb3_alix.runs.enjoy", "td3_noaug"), ("sb3_alix.runs.record_video", "dqn_alix")]
 )
-def test_zip_of_another_algorithm_is_refused_in_one_line(command, algo, tmp_path):
-    """A td3_alix run copied under another key: one line naming both classes, exit status 2."""
-    run = saved_run(tmp_path / "logs", "td3_alix", "pixel-reach", steps=0)
+def test_zip_of_another_algorithm_is_refused_in_one_line_before_any_env(command, algo, tmp_path):
+    """A td3_alix run copied under another key: one line naming --algo and the key to use, exit status
+    2, and no env built (a fresh interpreter that never imported dm_control)."""
+    run = saved_run(tmp_path / "logs", "td3_alix", "dmc-cheetah-run", steps=0)
     (tmp_path / "logs" / algo).mkdir()
     run.rename(tmp_path / "logs" / algo / run.name)
     result = subprocess.run(
-        [sys.executable, "-m", command, "--algo", algo, "--env", "pixel-reach", "-n", "5", "--no-render"],
+        [
+            sys.executable,
+            "-c",
+            PROBE,
+            command,
+            *f"--algo {algo} --env dmc-cheetah-run -n 5 --no-render".split(),
+        ],
         cwd=tmp_path,
         capture_output=True,
         text=True,
@@ -168,9 +183,58 @@ def test_zip_of_another_algorithm_is_refused_in_one_line(command, algo, tmp_path
     )
     assert result.returncode == 2, result.stderr
     assert result.stderr.splitlines() == [
-        f"{command}: error: logs/{algo}/pixel-reach_1/pixel-reach.zip was saved by TD3ALIX, not by "
-        f"{ALGORITHMS[algo].__name__}: load it with TD3ALIX.load"
+        f"{command}: error: --algo {algo}: logs/{algo}/dmc-cheetah-run_1/dmc-cheetah-run.zip was saved by "
+        "TD3ALIX; use --algo td3_alix"
     ]
+    assert result.stdout == "dm_control imported: False\n"
+
+
+class RenamedTD3ALIX(TD3ALIX):
+    """A user's subclass: no algorithm key names it."""
+
+
+@pytest.mark.parametrize(
+    ("load", "chosen"),
+    [
+        ([], "pixel-reach.zip"),
+        (["--load-best"], "best_model.zip"),
+        (["--load-checkpoint", "4"], "rl_model_4_steps.zip"),
+        (["--load-last-checkpoint"], "rl_model_8_steps.zip"),
+    ],
+)
+def test_the_zip_rl_zoo3_would_load_is_the_one_checked(load, chosen, tmp_path, capsys):
+    """Each of rl-zoo3's model choices; a zip a class of no key saved names the class to load it with."""
+    run = saved_run(tmp_path, "td3_alix", "pixel-reach", steps=0)
+    for name in ("best_model.zip", "rl_model_4_steps.zip", "rl_model_8_steps.zip"):
+        (run / name).write_bytes((run / "pixel-reach.zip").read_bytes())
+    RenamedTD3ALIX("CnnPolicy", "pixel-reach", seed=0, **TINY).save(run / chosen)
+    argv = [
+        "--algo",
+        "td3_alix",
+        "--env",
+        "pixel-reach",
+        "-f",
+        str(tmp_path),
+        "-n",
+        "2",
+        "--no-render",
+        *load,
+    ]
+    assert enjoy.main(argv) == 2
+    out, err = capsys.readouterr()
+    assert err == (
+        f"sb3_alix.runs.enjoy: error: --algo td3_alix: {run / chosen} was saved by RenamedTD3ALIX, which no "
+        "--algo key loads: load it with RenamedTD3ALIX.load\n"
+    )
+    assert out == ""
+
+
+@pytest.mark.parametrize("command", ["enjoy", "record_video"])
+def test_the_model_options_are_rl_zoo3s(command):
+    """The options check_saved_by reads are rl-zoo3's own, in each command's parser."""
+    flags = {flag for action in enjoy.MODEL_OPTIONS._actions for flag in action.option_strings}
+    zoo = set(zoo_help(command, "prog").replace(",", " ").split())
+    assert flags <= zoo, flags - zoo
 
 
 def test_console_scripts(installed):  # noqa: F811

@@ -229,6 +229,24 @@ def test_atari_evaluation_env_keeps_the_training_protocol(built):
     assert built == []
 
 
+def test_printed_config_shows_each_envs_kwargs(tmp_path, monkeypatch, capsys, one_torch_thread):
+    """The config a sticky Atari run prints names what each env got: the training env's kwargs, and the
+    evaluation env's, which inherit them and add the paper's scoring protocol."""
+    from managers import manager_of
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["--algo", "dqn_alix", "--env", "atari100k-pong", "--env-kwargs", "repeat_action_probability:0.25",
+            "-params", "buffer_size:100", "learning_starts:10", "batch_size:8"]  # fmt: skip
+    model, _ = manager_of(argv).setup_experiment()
+    model.env.close()
+    lines = capsys.readouterr().out.splitlines()
+    assert "env_kwargs={'repeat_action_probability': 0.25}" in lines
+    assert (
+        "eval_env_kwargs={'repeat_action_probability': 0.25, 'clip_rewards': False, 'terminal_on_life_loss': False}"
+        in lines
+    )
+
+
 def test_demo_logs_every_episode():
     plan = plan_of(["--env", "dmc-cheetah-run", "--demo"])
     assert plan.args.log_interval == 1 and plan.demo["log_interval"] == 1

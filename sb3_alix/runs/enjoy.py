@@ -9,9 +9,10 @@ rl_zoo3.enjoy`` lives with its owner:
 
 * ``-f`` defaults to :data:`LOG_FOLDER`, where train.py writes its runs (rl-zoo3's default,
   ``rl-trained-agents``, answers a missing run with a Hugging Face Hub download);
-* a model loads without allocating its replay buffer (1M DMC transitions: ~21 GB), and the zip of
-  another algorithm than ``--algo``'s is refused, naming both: our agents' ``load``
+* a model loads without allocating its replay buffer (1M DMC transitions: ~21 GB): our agents' ``load``
   (:class:`sb3_alix.common.off_policy.ALIXOffPolicyAlgorithm`);
+* the zip of another algorithm than ``--algo``'s is refused before any env is built, naming the key to
+  use (:func:`check_saved_by`);
 * the frames: rl-zoo3 asks the env for ``render_mode="human"``, and ``gym.make`` shows our envs'
   ``rgb_array`` frames in a pygame window at the env's ``render_fps`` (gymnasium's ``HumanRendering``);
   with no display SDL draws them offscreen. ``--no-render`` skips the window and its frame-rate wait
@@ -27,18 +28,68 @@ games with the raw game score as each episode's return. ``--load-checkpoint N`` 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import sys
 from collections.abc import Callable, Sequence
 
 import gymnasium as gym
+from huggingface_sb3 import EnvironmentName
 
-from sb3_alix.commands import run_command
+from sb3_alix.algorithms import ALGORITHMS
+from sb3_alix.commands import OneLineParser, run_command
+from sb3_alix.common.off_policy import saved_by
 from sb3_alix.envs.registration import check_env_id
-from sb3_alix.runs.zoo import run_zoo_command
+from sb3_alix.runs.zoo import register_with_rl_zoo, run_zoo_command
 
 PROG = "sb3_alix.runs.enjoy"
 LOG_FOLDER = "logs"
 """The default ``-f``: the log folder train.py writes its runs to (rl-zoo3 train's default)."""
+
+MODEL_OPTIONS = OneLineParser(add_help=False)
+"""The options of rl-zoo3's enjoy and record_video that pick the model zip (``get_model_path``'s)."""
+MODEL_OPTIONS.add_argument("--env", type=EnvironmentName)
+MODEL_OPTIONS.add_argument("-f", "--folder")
+MODEL_OPTIONS.add_argument("--algo")
+MODEL_OPTIONS.add_argument("--exp-id", type=int, default=0)  # rl-zoo3's default: the latest run
+MODEL_OPTIONS.add_argument("--load-best", action="store_true")
+MODEL_OPTIONS.add_argument("--load-checkpoint", type=int)
+MODEL_OPTIONS.add_argument("--load-last-checkpoint", action="store_true")
+
+
+def check_saved_by(argv: list[str]) -> None:
+    """Refuse the zip rl-zoo3's enjoy / record_video would load from ``argv`` (found as they find it, by
+    ``get_model_path``) where another class than ``--algo``'s saved it (:func:`saved_by`), naming the
+    key of the one that did; input rl-zoo3 refuses itself (no such run or model, ``--help``) is left
+    to it."""
+    from rl_zoo3.utils import ALGOS, get_model_path
+
+    register_with_rl_zoo()
+    try:
+        args, rest = MODEL_OPTIONS.parse_known_args(argv)
+    except ValueError:
+        return
+    if args.algo not in ALGOS or args.env is None or {"-h", "--help"} & set(rest):
+        return
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # its "Loading latest experiment": rl-zoo3 prints it
+            _, path, _ = get_model_path(
+                args.exp_id,
+                args.folder,
+                args.algo,
+                args.env,
+                args.load_best,
+                args.load_checkpoint,
+                args.load_last_checkpoint,
+            )
+    except (AssertionError, ValueError):
+        return
+    saver = saved_by(path)
+    if saver in (None, ALGOS[args.algo].__name__):
+        return
+    keys = [key for key, cls in ALGORITHMS.items() if cls.__name__ == saver]
+    allowed = f"; use --algo {keys[0]}" if keys else f", which no --algo key loads: load it with {saver}.load"
+    raise ValueError(f"--algo {args.algo}: {path} was saved by {saver}{allowed}")
 
 
 def zoo_main(command: str, prog: str) -> Callable[[list[str]], None]:
@@ -46,11 +97,13 @@ def zoo_main(command: str, prog: str) -> Callable[[list[str]], None]:
     defaults to :data:`LOG_FOLDER` (a later ``-f`` wins), and rl-zoo3's answers to bad input are
     ``ValueError`` s: its ``assert`` that the run folder exists, and the ``KeyError`` of an env id
     gymnasium does not know (which :func:`~sb3_alix.envs.registration.check_env_id` names the closest
-    ids of)."""
+    ids of). Another algorithm's zip is refused first (:func:`check_saved_by`)."""
 
     def main(argv: list[str]) -> None:
+        zoo_argv = ["-f", LOG_FOLDER, *argv]
+        check_saved_by(zoo_argv)
         try:
-            run_zoo_command(command, ["-f", LOG_FOLDER, *argv], prog)
+            run_zoo_command(command, zoo_argv, prog)
         except AssertionError as error:
             raise ValueError(error) from None
         except KeyError as error:
