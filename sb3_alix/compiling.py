@@ -11,6 +11,7 @@ DQNALIX: both Q heads). Each is one graph without breaks (``fullgraph=True``). T
 * On CUDA it writes Triton kernels, and the compiled parts replay captured CUDA graphs (inductor's
   ``triton.cudagraphs``, what ``mode="reduce-overhead"`` sets); there the mixing is the matrix form,
   which reads the shift on the device.
+* ND and the dual step of ``S`` are compiled too, without CUDA graphs (their results outlive a call).
 * Random draws (the shifts, the target noise) come from torch's own generator (``fallback_random``),
   so a seeded compiled run draws what the eager one draws.
 
@@ -28,10 +29,12 @@ import torch as th
 __all__ = ["check_compile", "inductor_options"]
 
 
-def inductor_options(device: th.device) -> dict[str, Any]:
-    """The options every compiled network of an agent on ``device`` is compiled with."""
+def inductor_options(device: th.device, cuda_graphs: bool = True) -> dict[str, Any]:
+    """The inductor options of an agent's compiled networks on ``device``; ``cuda_graphs=False`` for
+    functions whose outputs outlive the next call (ND is accumulated across updates for the log, and
+    a replayed CUDA graph would overwrite it)."""
     options: dict[str, Any] = {"fallback_random": True}
-    if device.type == "cuda":
+    if device.type == "cuda" and cuda_graphs:
         options["triton.cudagraphs"] = True
     return options
 

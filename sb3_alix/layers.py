@@ -479,10 +479,18 @@ class AdaptiveShift(nn.Module):
         self.register_buffer("adam_m", th.tensor(0.0))
         self.register_buffer("adam_v", th.tensor(0.0))
         self.register_buffer("adam_steps", th.tensor(0, dtype=th.long))
+        self._step = self._adam_step
+
+    def compile_step(self, **compile_kwargs) -> None:
+        """Take :meth:`dual_step` with ``torch.compile(**compile_kwargs)`` of the same step."""
+        self._step = th.compile(self._adam_step, **compile_kwargs)
 
     @th.no_grad()
     def dual_step(self, nd: th.Tensor) -> None:
         """One Adam step on eq. 3 given a measured ND (no host sync)."""
+        self._step(nd)
+
+    def _adam_step(self, nd: th.Tensor) -> None:
         finite = th.isfinite(nd)
         grad = th.where(finite, self.nd_target - nd, th.zeros_like(nd)).to(self.S.dtype)
         beta1, beta2 = self.betas
@@ -521,6 +529,11 @@ class _MeasureND(th.autograd.Function):
         return grad, None
 
 
+def _probe_score(grad: th.Tensor) -> th.Tensor:
+    """The probe's ND: one pass over the gradient for the batch mean, as the released code."""
+    return nd_score(grad, float64_mean=False)
+
+
 class NDProbe(nn.Module):
     """Measures ND of the gradient flowing back through it (training mode, gradients flowing).
 
@@ -549,6 +562,12 @@ class NDProbe(nn.Module):
         self._measure_next: bool | None = None
         self._nd_sum: th.Tensor | None = None
         self._nd_count = 0
+        self._score = _probe_score
+
+    def compile_score(self, **compile_kwargs) -> None:
+        """Measure ND with ``torch.compile(**compile_kwargs)`` of the same score (one fused kernel
+        or a few instead of ~50 dispatched ops)."""
+        self._score = th.compile(_probe_score, **compile_kwargs)
 
     def forward(self, z: th.Tensor) -> th.Tensor:
         if self.training and z.requires_grad:
@@ -566,7 +585,7 @@ class NDProbe(nn.Module):
         self.backward_passes += 1
         if not measure:
             return
-        nd = nd_score(grad, float64_mean=False)  # one pass over the gradient, as the released code
+        nd = self._score(grad)
         self.last_nd, self._last_nd_taken = nd, False
         self._nd_sum = nd if self._nd_sum is None else self._nd_sum + nd
         self._nd_count += 1

@@ -44,7 +44,7 @@ from sb3_alix.arguments import (
     source,
 )
 from sb3_alix.buffers import FrameStackNStepReplayBuffer, ready_to_sample
-from sb3_alix.compiling import check_compile, inductor_options
+from sb3_alix.compiling import check_compile
 from sb3_alix.extractors import REGULARIZERS, ALIXCnn
 from sb3_alix.fast_path import PRECISIONS
 from sb3_alix.recipes import Recipe, recipe
@@ -301,7 +301,7 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
             super()._setup_model()
         self._create_aliases()
         if self.compile:
-            self.policy.compile_networks(inductor_options(self.device))
+            self.policy.compile_networks()
 
     @property
     def replay_buffer(self) -> ReplayBuffer | None:

@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 from stable_baselines3.common.policies import BasePolicy
 
 from sb3_alix.arguments import AT_LEAST_1, CheckedArguments, Where, source
+from sb3_alix.compiling import inductor_options
 from sb3_alix.extractors import ALIXCnn
 
 __all__ = ["ALIXPolicy"]
@@ -59,16 +60,23 @@ class ALIXPolicy(CheckedArguments, BasePolicy):
         """``ALIXCnn`` kwargs: the architecture's default, ``encoder_kwargs``, then what the policy fixes."""
         return {"arch": self.default_arch, **encoder_kwargs, **fixed, "dual_step_in_backward": False}
 
-    def compile_networks(self, options: dict[str, Any]) -> None:
-        """``torch.compile`` the :attr:`compiled_heads` and every encoder's conv stack
-        (:meth:`ALIXCnn.compile_stack`) that gains from it, each one static-shape graph with inductor
-        ``options`` (:func:`sb3_alix.compiling.inductor_options`); names and ``state_dict`` stay as they
-        are. On a CPU a stack that mixes (LIX, A-LIX, adaptive shifts) stays eager: its mixing op needs
+    def compile_networks(self) -> None:
+        """``torch.compile`` the :attr:`compiled_heads`, every encoder's conv stack
+        (:meth:`ALIXCnn.compile_stack`) that gains from it, its ND score and the dual step of its ``S``
+        (:meth:`NDProbe.compile_score`, :meth:`AdaptiveShift.compile_step`), each one static-shape graph
+        with the options of :func:`sb3_alix.compiling.inductor_options`; names and ``state_dict`` stay as
+        they are. On a CPU a stack that mixes (LIX, A-LIX, adaptive shifts) stays eager: its mixing op needs
         the host, and inductor converts the map's layout around it (measured slower than eager)."""
-        compile_kwargs = {"fullgraph": True, "dynamic": False, "options": options}
+        compile_kwargs = {"fullgraph": True, "dynamic": False, "options": inductor_options(self.device)}
+        measure_kwargs = {**compile_kwargs, "options": inductor_options(self.device, cuda_graphs=False)}
         for module in self.modules():
-            if isinstance(module, ALIXCnn) and (self.device.type == "cuda" or not module.mixes_on_host):
+            if not isinstance(module, ALIXCnn):
+                continue
+            if self.device.type == "cuda" or not module.mixes_on_host:
                 module.compile_stack(**compile_kwargs)
+            module.nd_probe.compile_score(**measure_kwargs)
+            if module.adaptive_shift is not None:
+                module.adaptive_shift.compile_step(**measure_kwargs)
         for name in self.compiled_heads:
             operator.attrgetter(name)(self).compile(**compile_kwargs)
 
