@@ -36,6 +36,7 @@ from sb3_alix.layers import (
     AdaptiveShift,
     NDProbe,
     RandomShift,
+    device_form_active,
 )
 from sb3_alix.recipes import PRESETS, recipe
 
@@ -179,8 +180,10 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
     @property
     def mixes_on_host(self) -> bool:
         """Whether the stack holds a mixing layer (LIX, A-LIX, adaptive shifts) that, on a CPU, runs
-        as the custom op ``sb3_alix::lix_mix`` with the shift read on the host."""
-        return any(isinstance(m, LIX | AdaptiveRandomShift) for m in self.convs)
+        as the custom op ``sb3_alix::lix_mix`` with the shift read on the host (unless in a
+        :func:`~sb3_alix.layers.device_form` block)."""
+        mixes = any(isinstance(m, LIX | AdaptiveRandomShift) for m in self.convs)
+        return mixes and not device_form_active()
 
     def _regularised_convs(self, inputs: th.Tensor) -> th.Tensor:
         """The conv stack without its final ND probe."""

@@ -20,7 +20,7 @@ ND inside its backward. Our agents then call the encoder's ``dual_step()`` right
 backward, in their ``train()`` (as sb3-contrib's TQC steps its entropy coefficient). In a stock SB3
 algorithm, whose ``train()`` we do not own, the probe takes the step itself inside the backward (the
 encoder's ``dual_step_in_backward``). ``S`` and the Adam moments are *buffers*, so no network optimizer
-ever sees them, SB3's ``_update_learning_rate`` cannot overwrite their learning rate, ``polyak_update``
+ever sees them, SB3's ``_update_learning_rate`` cannot overwrite their learning rate, the Polyak update
 leaves them alone, and they are saved and loaded with the policy's ``state_dict`` by every SB3 algorithm
 unchanged.
 """
@@ -42,6 +42,8 @@ __all__ = [
     "AdaptiveShift",
     "NDProbe",
     "RandomShift",
+    "device_form",
+    "device_form_active",
     "interpolation_matrices",
     "lix_shift",
     "nd_score",
@@ -263,9 +265,28 @@ def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
         raise ValueError(f"lix_shift expects a (B, C, H, W) map, got shape {tuple(z.shape)}")
     if shift.shape not in ((2,), (z.shape[0], 2)):
         raise ValueError(f"shift must have shape (2,) or ({z.shape[0]}, 2), got {tuple(shift.shape)}")
-    if z.is_cuda:  # the matrix form reads the shift on the device: no host synchronisation
+    if z.is_cuda or _DEVICE_FORM[0]:  # the matrix form reads the shift on the device: no host sync
         return _matrix_mix(z, shift)
     return _lix_mix(z, shift, False)
+
+
+_DEVICE_FORM = [False]
+
+
+def device_form_active() -> bool:
+    """Whether :func:`device_form` is in effect."""
+    return _DEVICE_FORM[0]
+
+
+@contextlib.contextmanager
+def device_form() -> Iterator[None]:
+    """Inside the block, LIX mixes in CUDA's form (the interpolation matrices, shift read on the device)
+    on every device: to test and count on a CPU what a CUDA update (and its compiled graph) runs."""
+    previous, _DEVICE_FORM[0] = _DEVICE_FORM[0], True
+    try:
+        yield
+    finally:
+        _DEVICE_FORM[0] = previous
 
 
 def _matrices(z: th.Tensor, shift: th.Tensor) -> tuple[th.Tensor, th.Tensor]:

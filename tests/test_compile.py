@@ -3,6 +3,7 @@ run's ``S`` follows the eager trajectory, a compiled model saves, loads and trai
 is refused in one line where inductor cannot run. (The fixture learning tests run compiled too:
 ``test_td3_alix.py`` and ``test_dqn_alix.py``, the ``compiled`` ids.)"""
 
+import contextlib
 import subprocess
 import sys
 
@@ -18,6 +19,7 @@ import sb3_alix.envs  # noqa: F401  (env ids)
 from sb3_alix import DQNALIX, TD3ALIX, TD3NoAug
 from sb3_alix.compiling import check_compile, inductor_options
 from sb3_alix.extractors import ALIXCnn
+from sb3_alix.layers import device_form
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -57,11 +59,16 @@ def test_compiled_update_equals_eager(name):
     assert shifts[1] != initial and shifts[1] == pytest.approx(shifts[0], rel=1e-6)  # S moved, as eager
 
 
-@pytest.mark.parametrize("regularizer", ["alix", "none"])
-def test_compiled_conv_stack_equals_eager(regularizer):
+@pytest.mark.parametrize(
+    "regularizer, form",
+    [("alix", contextlib.nullcontext), ("none", contextlib.nullcontext), ("alix", device_form)],
+    ids=["alix", "none", "alix-cuda-form"],
+)
+def test_compiled_conv_stack_equals_eager(regularizer, form):
     """The encoder's conv stack compiled in one graph (``fullgraph``: a graph break fails), the ND probe
-    eager after it: the same maps, input gradients, measured ND and dual step as the eager encoder.
-    (An agent on a CPU compiles a mixing stack only on CUDA: see ``ALIXPolicy.compile_networks``.)"""
+    eager after it: the same maps, conv gradients, measured ND and dual step as the eager encoder. An
+    agent on a CPU compiles a mixing stack only on CUDA (``ALIXPolicy.compile_networks``), where the
+    mixing is the matrix form: ``device_form`` compiles that form here, against the eager CPU form."""
     space = gym.spaces.Box(0, 255, (9, 32, 32), np.uint8)
     obs = th.randint(0, 256, (8, 9, 32, 32), dtype=th.uint8)
     results = []
@@ -70,7 +77,8 @@ def test_compiled_conv_stack_equals_eager(regularizer):
         encoder = ALIXCnn(space, regularizer=regularizer, dual_step_in_backward=False)
         if compile:
             encoder.compile_stack(fullgraph=True, dynamic=False, options=inductor_options(th.device("cpu")))
-        maps = encoder.feature_maps(obs)
+        with form() if compile else contextlib.nullcontext():
+            maps = encoder.feature_maps(obs)
         maps.square().sum().backward()
         encoder.dual_step()
         grads = [p.grad.clone() for p in encoder.convs.parameters()]

@@ -24,11 +24,10 @@ from typing import NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
 from sb3_alix.analysis.dataset import OfflineDataset, nstep_rewards, nstep_windows
-from sb3_alix.common.off_policy import bootstrapped_target, summed_mse
+from sb3_alix.common.off_policy import bootstrapped_target, polyak_average, summed_mse
 from sb3_alix.extractors import ARCHITECTURES, ALIXCnn, conv_output_hw
 from sb3_alix.td3_alix.policies import build_actor_critic, clipped_noisy_action
 
@@ -257,7 +256,7 @@ class OfflineAgent(nn.Module):
         if self.encoder is not None:
             self.encoder.dual_step()  # eq. 3: one Adam step of S on that ND
         self.critic_optimizer.step()
-        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+        polyak_average(self.critic.parameters(), self.critic_target.parameters(), self.tau)
         return loss.detach()
 
     def freeze_critic(self) -> None:

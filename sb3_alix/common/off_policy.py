@@ -20,7 +20,7 @@ import json
 import pathlib
 import warnings
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any, ClassVar
 
 import torch as th
@@ -50,7 +50,7 @@ from sb3_alix.fast_path import PRECISIONS
 from sb3_alix.recipes import Recipe, recipe
 from sb3_alix.saving import AtomicSave
 
-__all__ = ["ALIXOffPolicyAlgorithm", "bootstrapped_target", "merge_options", "summed_mse"]
+__all__ = ["ALIXOffPolicyAlgorithm", "bootstrapped_target", "merge_options", "polyak_average", "summed_mse"]
 
 # replay buffer arguments SB3's ``_setup_model`` passes itself
 SB3_BUFFER_ARGUMENTS = frozenset({"buffer_size", "n_envs", "optimize_memory_usage"})
@@ -78,6 +78,17 @@ def summed_mse(q_heads: tuple[th.Tensor, ...] | list[th.Tensor], target: th.Tens
     for q in others:
         loss = loss + F.mse_loss(q, target)
     return loss
+
+
+def polyak_average(params: Iterable[th.Tensor], target_params: Iterable[th.Tensor], tau: float) -> None:
+    """SB3's ``polyak_update`` with its arithmetic (``target * (1 - tau)``, then ``+ tau * param``, in
+    place) in two foreach ops instead of two ops per tensor (on a GPU, ~30 launches fewer per update)."""
+    params, targets = list(params), list(target_params)
+    if len(params) != len(targets):
+        raise ValueError(f"polyak_average: {len(params)} parameters for {len(targets)} target parameters")
+    with th.no_grad():
+        th._foreach_mul_(targets, 1 - tau)
+        th._foreach_add_(targets, params, alpha=tau)
 
 
 def saved_by(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
@@ -123,9 +134,10 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
     :param precision: ``"float32"`` (default) or ``"bf16"``: the encoder's conv stack under a bfloat16
         autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
     :param channels_last: the encoder convolves in channels-last memory format.
-    :param compile: compile the encoders' conv stacks and the heads with ``torch.compile`` (inductor;
-        on CUDA replaying CUDA graphs); the dual step, ND and the rest of the update stay eager
-        (:mod:`sb3_alix.compiling`). Refused in one line where inductor cannot run on the device.
+    :param compile: compile the encoders' conv stacks, the heads, ND and the dual step with
+        ``torch.compile`` (inductor; on CUDA replaying CUDA graphs), and step Adam fused; the losses and
+        the rest of the update stay eager (:mod:`sb3_alix.compiling`). Refused in one line where inductor
+        cannot run on the device.
     :param replay_buffer_class: default: :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer` (DQNALIX:
         its prioritised variant), with the agent's ``n_steps``, ``gamma``, frame stack and the recipe's
         ``tail_windows``, updated by ``replay_buffer_kwargs``.
@@ -208,6 +220,12 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         )
         encoder_kwargs.setdefault("regularizer", self.default_regularizer)
         policy_kwargs["encoder_kwargs"] = encoder_kwargs
+        if compile and policy_kwargs.get("optimizer_class", th.optim.Adam) in (th.optim.Adam, th.optim.AdamW):
+            # one fused kernel per optimizer step, not a dozen ops per parameter (unless the user chose)
+            policy_kwargs["optimizer_kwargs"] = {
+                "fused": True,
+                **(policy_kwargs.get("optimizer_kwargs") or {}),
+            }
         super().__init__(
             policy,
             env,

@@ -14,12 +14,16 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
-from stable_baselines3.common.utils import polyak_update
 
 from sb3_alix.arguments import AT_LEAST_1, POSITIVE
 from sb3_alix.buffers import ready_to_sample
 from sb3_alix.common.log_keys import record_updates
-from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target, summed_mse
+from sb3_alix.common.off_policy import (
+    ALIXOffPolicyAlgorithm,
+    bootstrapped_target,
+    polyak_average,
+    summed_mse,
+)
 from sb3_alix.layers import regularization
 from sb3_alix.recipes import Recipe
 from sb3_alix.schedules import parse_schedule
@@ -194,7 +198,7 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
             actor_loss.backward()
             self.actor.optimizer.step()
 
-            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            polyak_average(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             critic_losses.append(critic_loss.detach())
             actor_losses.append(actor_loss.detach())
             q_means.append(q_heads[0].detach().mean())
