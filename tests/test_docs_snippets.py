@@ -191,6 +191,8 @@ def shell_command(line: str) -> str:
         tokens = _set_option(tokens, "-n", "8")
     elif "gpu_check.sh" in text and not torch.cuda.is_available():
         tokens = ["bash", "-n", *tokens[1:]]  # it needs a GPU: its syntax only
+    elif "gpu_bundle.py" in text:
+        tokens = [*tokens, "--help"]  # a real bundle downloads ~360 MiB: tests/test_gpu_check.py builds one
     elif match := re.search(r"benchmarks/(\w+)\.py", text):
         tokens = [*tokens, *BENCHMARKS_TINY[match.group(1)].split()]
     if not torch.cuda.is_available():
