@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU check: on one CUDA GPU, in under 8 minutes, writes to one results file
+# The GPU check: on one CUDA GPU, in under 10 minutes, writes to one results file
 #   a. the machine: nvidia-smi; Python, torch, CUDA and cuDNN versions
 #   b. on the pixel-reach fixture (no MuJoCo rendering): ms per update (batch 256) of td3_alix and
 #      td3_noaug, and frames/s of their training runs, eager, fast path (bf16 + channels_last),
@@ -7,7 +7,7 @@
 #   c. pytest -m gpu tests/test_gpu.py: CUDA against the CPU, and the host syncs of an update
 #   d. the same benchmarks on dmc-cheetah-run (bench_e2e.py after the paper's 2000 random agent steps)
 # Each step has its own time limit (`timeout`; --dry-run lists them): with --bundle's install they add
-# up to under 8 minutes. A failing step is recorded in the file (its output and exit status) and the
+# up to under 10 minutes (the compiled rows compile on a cold cache). A failing step is recorded in the file (its output and exit status) and the
 # check goes on; it exits 1 if any failed. It has not been run on a GPU yet.
 #
 #     bash benchmarks/gpu_check.sh [--out FILE]       # $PYTHON (default .venv/bin/python)
@@ -142,8 +142,8 @@ bench_rows() {
         "$PY" benchmarks/bench_e2e.py --env "$env" --device "$DEVICE" --rows "$ROWS" "$@" || true
 }
 
-bench_rows pixel-reach 60 45 "${FIXTURE_E2E_SIZE[@]}"
+bench_rows pixel-reach 100 70 "${FIXTURE_E2E_SIZE[@]}"
 # c. CUDA against the CPU, host syncs
 [[ $DEVICE == cpu ]] || step "tests/test_gpu.py" 75 "$PY" -m pytest -q -m gpu tests/test_gpu.py || true
-bench_rows dmc-cheetah-run 75 105 "${DMC_E2E_SIZE[@]}"
+bench_rows dmc-cheetah-run 100 100 "${DMC_E2E_SIZE[@]}"
 finish

@@ -2,9 +2,7 @@
 median ms and ratios.
 
 Importing it sets ``torch._inductor.config.cpp.enable_kernel_profile``, so that every C++ kernel a
-model compiled afterwards launches is a profiler event :func:`dispatches` can count, and raises
-dynamo's recompile limit (8 graphs per function): a benchmark's compiled agents share their networks'
-functions, and each compiles them once per input shape and mode (acting, update, TD target).
+model compiled afterwards launches is a profiler event :func:`dispatches` can count.
 """
 
 from __future__ import annotations
@@ -17,14 +15,12 @@ import time
 from collections.abc import Callable
 
 import torch as th
-from torch._dynamo import config as dynamo_config
 from torch._inductor import config as inductor_config
 from torch.profiler import ProfilerActivity, profile
 
 from sb3_alix.fast_path import retain_freed_memory
 
 inductor_config.cpp.enable_kernel_profile = True
-dynamo_config.recompile_limit = 64
 KERNEL = re.compile(r"(graph_\d+_)?cpp_|triton_")
 """Profiler events of compiled kernels: inductor's C++ kernels on the CPU (``graph_0_cpp_fused_relu_1``),
 the launch of its Triton kernels on CUDA (``triton_poi_fused_add_0``)."""

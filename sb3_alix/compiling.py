@@ -16,7 +16,10 @@ DQNALIX: both Q heads). Each is one graph without breaks (``fullgraph=True``). T
   so a seeded compiled run draws what the eager one draws.
 
 Shapes are static: a network compiles once per input shape and mode it meets (acting on one
-observation, updates on a batch, evaluation), the first call of each taking seconds to a minute.
+observation, updates on a batch, the TD target, evaluation), the first call of each taking seconds to
+a minute. Several compiled agents in one process share each network's function, and so dynamo's limit
+of graphs per function (8 by default): :func:`allow_recompiles` raises it, once, to
+:data:`RECOMPILE_LIMIT`.
 """
 
 from __future__ import annotations
@@ -26,7 +29,15 @@ from typing import Any
 
 import torch as th
 
-__all__ = ["check_compile", "inductor_options"]
+__all__ = ["RECOMPILE_LIMIT", "allow_recompiles", "check_compile", "inductor_options"]
+
+RECOMPILE_LIMIT = 64
+
+
+def allow_recompiles() -> None:
+    """Raise dynamo's per-function graph limit to at least :data:`RECOMPILE_LIMIT` (a process-wide
+    setting of torch): with ``fullgraph=True`` a function past the limit is an error, not eager code."""
+    th._dynamo.config.recompile_limit = max(th._dynamo.config.recompile_limit, RECOMPILE_LIMIT)
 
 
 def inductor_options(device: th.device, cuda_graphs: bool = True) -> dict[str, Any]:

@@ -233,7 +233,7 @@ def test_gpu_check_bounds_its_time_and_passes_the_benchmarks_valid_flags():
         check=True,
     ).stdout
     steps = [line.split("\t") for line in listed.splitlines()]  # limit, name, command
-    assert sum(int(limit) for limit, *_ in steps) < 8 * 60
+    assert sum(int(limit) for limit, *_ in steps) < 10 * 60
     scripts = {"bench_td3.py": bench_td3, "bench_e2e.py": bench_e2e}
     benches = [shlex.split(command)[1:] for *_, command in steps if "benchmarks/bench_" in command]
     assert {Path(bench[0]).name for bench in benches} == set(scripts), listed

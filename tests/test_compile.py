@@ -172,3 +172,16 @@ def test_train_py_refuses_compile_without_a_compiler(tmp_path):
     last = result.stderr.strip().splitlines()[-1]
     assert "compile = True" in last and "C++ compiler" in last, result.stderr
     assert not any(tmp_path.iterdir()), "nothing is written before the check"
+
+
+@pytest.mark.slow
+def test_several_compiled_agents_in_one_process():
+    """Each agent compiles its networks' functions once per shape and mode (acting, update, TD target):
+    four agents at four batch sizes pass dynamo's default limit of 8 graphs per function, which
+    ``fullgraph`` would turn into an error (``compiling.allow_recompiles`` raises it)."""
+    for batch_size in (8, 12, 16, 20):
+        model = TD3NoAug(
+            "CnnPolicy", gym.make("pixel-reach"), compile=True, **{**TINY, "batch_size": batch_size}
+        )
+        model.learn(TINY["learning_starts"] + 2)
+        assert model._n_updates >= 1

@@ -163,7 +163,7 @@ def test_the_check_installs_first_and_runs_the_fixture_rows_before_the_dmc_rows(
         fixture = [i for i, name in enumerate(names) if name.startswith("pixel-reach:")]
         dmc = [i for i, name in enumerate(names) if name.startswith("dmc-cheetah-run:")]
         assert len(fixture) == len(dmc) == 2 and max(fixture) < min(dmc), names
-        assert sum(limit for limit, _, _ in steps(listed.stdout)) < 8 * 60  # the install included
+        assert sum(limit for limit, _, _ in steps(listed.stdout)) < 10 * 60  # the install included
         benches = [command for _, name, command in steps(listed.stdout) if "benchmarks/bench_" in command]
         assert all(f"--device {device}" in command for command in benches), benches
         gpu_only = {"machine: nvidia-smi", "tests/test_gpu.py"}

@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 from stable_baselines3.common.policies import BasePolicy
 
 from sb3_alix.arguments import AT_LEAST_1, CheckedArguments, Where, source
-from sb3_alix.compiling import inductor_options
+from sb3_alix.compiling import allow_recompiles, inductor_options
 from sb3_alix.extractors import ALIXCnn
 
 __all__ = ["ALIXPolicy"]
@@ -67,6 +67,7 @@ class ALIXPolicy(CheckedArguments, BasePolicy):
         with the options of :func:`sb3_alix.compiling.inductor_options`; names and ``state_dict`` stay as
         they are. On a CPU a stack that mixes (LIX, A-LIX, adaptive shifts) stays eager: its mixing op needs
         the host, and inductor converts the map's layout around it (measured slower than eager)."""
+        allow_recompiles()
         compile_kwargs = {"fullgraph": True, "dynamic": False, "options": inductor_options(self.device)}
         measure_kwargs = {**compile_kwargs, "options": inductor_options(self.device, cuda_graphs=False)}
         for module in self.modules():
