@@ -54,6 +54,7 @@ from timing import (
 from torch import nn
 
 import sb3_alix.envs  # noqa: F401
+from sb3_alix.layers import device_form
 from sb3_alix.td3_alix import TD3ALIX, TD3NoAug
 
 EPISODE = 100  # steps per episode of the random replay
@@ -320,6 +321,24 @@ def arguments(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def print_cuda_form_dispatches(env: gym.Env, args: argparse.Namespace, eager: float) -> None:
+    """The dispatches of a compiled td3_alix update in CUDA's mixing form (``layers.device_form``), counted
+    on this CPU: what a CUDA update compiles (the conv stack with its mixing too), before CUDA graphs
+    turn each compiled graph's kernels into one launch."""
+    with device_form():
+        model = sb3_agents(env, args.batch, args.hidden_dim, "cpu", ("compiled",))[
+            "td3_alix compiled float32"
+        ]
+        fill(model, FILLED, np.random.default_rng(0))
+        model.set_logger(configure(None, [""]))
+        model.train(gradient_steps=2, batch_size=args.batch)  # compiles
+        count = dispatches(lambda: model.train(gradient_steps=2, batch_size=args.batch)) / 2
+    print(
+        f"td3_alix compiled float32 in CUDA's mixing form, counted here: {count:.0f} dispatches per update, "
+        f"{count / eager:.2f}x eager td3_alix's"
+    )
+
+
 def main() -> None:
     args = arguments()
     allocator = allocator_setting(retain=not args.no_retain)
@@ -360,6 +379,9 @@ def main() -> None:
         print("compile time: first call (2 updates, compiling included), s")
         for name in compiled:
             print(f"{name:<40}{first[name]:>8.1f}")
+    if args.device == "cpu" and "compiled" in args.rows and "eager" in args.rows:
+        print()
+        print_cuda_form_dispatches(env, args, counts["td3_alix float32"])
     ms = {name: statistics.median(samples) for name, samples in times.items()}
     found = targets({"ms": ms, "dispatches": counts})
     if found:
