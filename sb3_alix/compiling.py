@@ -1,13 +1,15 @@
 """The opt-in ``compile`` switch of our agents: their networks under ``torch.compile`` (inductor).
 
-What is compiled (``ALIXPolicy.compile_networks``): each encoder's conv stack with its regularisers
-(convs, ReLUs, the LIX mixing; the ND probe after it stays eager, so its backward still measures ND and
-hands it to the agent's explicit dual step) and the heads (TD3ALIX: actor, critic, critic target;
-DQNALIX: both Q heads). Each is one graph without breaks (``fullgraph=True``). The rest of an update
-(the losses, the optimizer steps, ND and the dual step of ``S``) runs eagerly as without the switch.
+What is compiled (``ALIXPolicy.compile_networks``), each as one graph without breaks (``fullgraph=True``):
+the heads (TD3ALIX: actor, critic, critic target; DQNALIX: both Q heads); each encoder's conv stack
+up to the ND probe (convs, ReLUs, the regulariser; on a CPU only a stack that does not mix); ND and
+the dual step of ``S``. The probe's backward stays eager, measuring ND and handing it to the agent's
+explicit dual step. Adam steps fused. The losses, the TD target's arithmetic, the replay and the
+logging run eagerly as without the switch.
 
-* On a CPU inductor writes fused C++ (it needs a C++ compiler). The LIX mixing is the custom op
-  ``sb3_alix::lix_mix``, called from the graph as it is, so it mixes bitwise as eager.
+* On a CPU inductor writes fused C++ (it needs a C++ compiler). The LIX mixing there is the custom
+  op ``sb3_alix::lix_mix``, which needs the shift on the host; inductor would convert the map's layout
+  around it, which measured slower than eager, so a mixing stack stays eager on a CPU.
 * On CUDA it writes Triton kernels, and the compiled parts replay captured CUDA graphs (inductor's
   ``triton.cudagraphs``, what ``mode="reduce-overhead"`` sets); there the mixing is the matrix form,
   which reads the shift on the device.
@@ -65,7 +67,8 @@ def check_compile(device: th.device, name: str = "compile") -> None:
         try:
             get_cpp_compiler()
         except Exception as error:  # inductor's InvalidCxxCompiler, or an OS error running it
-            reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            message = str(error).strip()
+            reason = message.splitlines()[0] if message else type(error).__name__
             raise ValueError(
                 f"{prefix} needs a C++ compiler on the CPU and found none ({reason}); install g++ "
                 f"(or point CXX at one) or leave {name} off"

@@ -265,7 +265,7 @@ def lix_shift(z: th.Tensor, shift: th.Tensor) -> th.Tensor:
         raise ValueError(f"lix_shift expects a (B, C, H, W) map, got shape {tuple(z.shape)}")
     if shift.shape not in ((2,), (z.shape[0], 2)):
         raise ValueError(f"shift must have shape (2,) or ({z.shape[0]}, 2), got {tuple(shift.shape)}")
-    if z.is_cuda or _DEVICE_FORM[0]:  # the matrix form reads the shift on the device: no host sync
+    if z.is_cuda or device_form_active():  # the matrix form reads the shift on the device: no host sync
         return _matrix_mix(z, shift)
     return _lix_mix(z, shift, False)
 
