@@ -47,8 +47,7 @@ closed by marking its last stored transition truncated, so its targets bootstrap
 ``next_obs`` and never run into the next episode.
 
 Saving: a pickle holds what the buffer holds, the slot rows and per-slot arrays up to :meth:`size` and the
-start ring's rows in use, rebuilt to the full capacity on load (a buffer pickled whole by an earlier
-version loads too). A checkpoint (:mod:`sb3_alix.runs.checkpoints`) pickles it without its frames
+start ring's rows in use, rebuilt to the full capacity on load. A checkpoint (:mod:`sb3_alix.runs.checkpoints`) pickles it without its frames
 (:class:`SegmentedPickle`): they go to segment files (:class:`FrameSegment`), each of the frames added
 since the previous one (:meth:`write_segment`); a segment stays needed while a stored transition may read
 a frame in it (:meth:`live_segments`), and loading applies them oldest first, later ones overwriting
@@ -63,11 +62,11 @@ stay in host memory on every device.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
 from pathlib import Path
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import psutil
@@ -77,16 +76,7 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_alix.arguments import (
-    AT_LEAST_0,
-    AT_LEAST_1,
-    POSITIVE,
-    UNIT,
-    Bounds,
-    CheckedArguments,
-    Where,
-    source,
-)
+from sb3_alix.checks import BadArgument, is_bool, is_int, is_number, require
 
 _SEGMENTS_FOLDER: ContextVar[Path | None] = ContextVar("segments_folder", default=None)
 REDRAW_ROUNDS = 8  # rejection rounds of sample() before it draws from the exact sampleable set
@@ -208,7 +198,7 @@ def _ring_ranges(first: int, stop: int, size: int) -> list[tuple[int, int]]:
     return [(a, b)] if a < b else [(a, size), (0, b)]
 
 
-class FrameStackNStepReplayBuffer(CheckedArguments, ReplayBuffer):
+class FrameStackNStepReplayBuffer(ReplayBuffer):
     """N-step replay buffer storing about one frame per transition (see the module docstring).
 
     :param buffer_size: max number of transitions (over all envs, split evenly like SB3's)
@@ -229,34 +219,64 @@ class FrameStackNStepReplayBuffer(CheckedArguments, ReplayBuffer):
         ``NStepReplayBuffer``), or only where ``n`` transitions of the episode follow (``False``)
     """
 
-    argument_ranges: ClassVar[Mapping[str, Bounds]] = {
-        "buffer_size": AT_LEAST_1,
-        "n_envs": AT_LEAST_1,
-        "n_steps": AT_LEAST_1,
-        "gamma": UNIT,
-        "frame_stack": AT_LEAST_1,
-        "min_episode_length": AT_LEAST_1,
-    }
-
     @classmethod
-    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
-        """Frames are stored once (no ``optimize_memory_usage``); every env keeps more slots than
-        ``frame_stack`` (``buffer_size``: when given, SB3 passes it beside ``replay_buffer_kwargs``)."""
-        if arguments["optimize_memory_usage"]:
-            raise ValueError(
-                f"{prefix}optimize_memory_usage = {arguments['optimize_memory_usage']!r}"
-                f"{source(where, prefix + 'optimize_memory_usage')}: must be False ({cls.__name__} stores each frame once)"
-            )
-        buffer_size, n_envs, frame_stack = (
-            arguments.get(k) for k in ("buffer_size", "n_envs", "frame_stack")
+    def check_options(
+        cls,
+        buffer_size: int,
+        n_envs: int,
+        optimize_memory_usage: bool,
+        handle_timeout_termination: bool,
+        n_steps: int,
+        gamma: float,
+        frame_stack: int,
+        min_episode_length: int,
+        tail_windows: bool,
+    ) -> None:
+        """The constructor's checks (before anything is built): frames are stored once (no
+        ``optimize_memory_usage``); every env keeps more slots than ``frame_stack``."""
+        for name, value in {"buffer_size": buffer_size, "n_envs": n_envs, "n_steps": n_steps}.items():
+            require(is_int(value) and value >= 1, name, value, "an int >= 1")
+        require(is_int(frame_stack) and frame_stack >= 1, "frame_stack", frame_stack, "an int >= 1")
+        require(
+            is_int(min_episode_length) and min_episode_length >= 1,
+            "min_episode_length",
+            min_episode_length,
+            "an int >= 1",
         )
-        slots = None if buffer_size is None else max(buffer_size // n_envs, 1)
-        if slots is not None and slots <= frame_stack:
-            raise ValueError(
-                f"{prefix}buffer_size = {buffer_size}{source(where, prefix + 'buffer_size')}: gives {slots} slots per env for "
-                f"n_envs = {n_envs}; must be >= {n_envs * (frame_stack + 1)} (more than frame_stack = "
-                f"{frame_stack} slots per env)"
-            )
+        require(is_number(gamma) and 0 <= gamma <= 1, "gamma", gamma, "a number in [0, 1]")
+        require(
+            optimize_memory_usage is False,
+            "optimize_memory_usage",
+            optimize_memory_usage,
+            f"False ({cls.__name__} stores each frame once)",
+        )
+        for name, flag in {
+            "handle_timeout_termination": handle_timeout_termination,
+            "tail_windows": tail_windows,
+        }.items():
+            require(is_bool(flag), name, flag, "a bool (True/False)")
+        slots = max(buffer_size // n_envs, 1)
+        require(
+            slots > frame_stack,
+            "buffer_size",
+            buffer_size,
+            f">= {n_envs * (frame_stack + 1)}: more than frame_stack = {frame_stack} slots for each of n_envs = {n_envs}",
+        )
+
+    @staticmethod
+    def memory_needed(
+        buffer_size: int,
+        frame_shape: tuple[int, ...],
+        n_envs: int = 1,
+        min_episode_length: int = 25,
+        slot_bytes: int = 0,
+        env_bytes: int = 0,
+    ) -> int:
+        """Bytes of the buffer's arrays: a frame per slot and per episode-start row, ``slot_bytes`` per slot,
+        ``env_bytes`` per env (its episode in progress)."""
+        slots = max(buffer_size // n_envs, 1)
+        start_rows = math.ceil(slots / min_episode_length)
+        return ((slots + start_rows) * math.prod(frame_shape) + slots * slot_bytes + env_bytes) * n_envs
 
     def __init__(
         self,
@@ -273,20 +293,25 @@ class FrameStackNStepReplayBuffer(CheckedArguments, ReplayBuffer):
         min_episode_length: int = 25,
         tail_windows: bool = True,
     ):
-        self.check_arguments(self.given(locals()))
+        FrameStackNStepReplayBuffer.check_options(  # this class's (a subclass's adds its own)
+            buffer_size, n_envs, optimize_memory_usage, handle_timeout_termination, n_steps, gamma,
+            frame_stack, min_episode_length, tail_windows,
+        )  # fmt: skip
         if not (
             isinstance(observation_space, spaces.Box)
             and len(observation_space.shape) == 3
             and observation_space.dtype == np.uint8
         ):
-            raise ValueError(
-                f"{type(self).__name__} needs a 3-D uint8 Box observation space (k*c, H, W), got {observation_space}"
+            raise BadArgument(
+                "observation_space", observation_space, "a 3-D uint8 Box (k*c, H, W) of stacked frames"
             )
-        if observation_space.shape[0] % frame_stack != 0:
-            raise ValueError(
-                f"observation channels {observation_space.shape[0]} (shape {observation_space.shape}) "
-                f"are not divisible by frame_stack={frame_stack}"
-            )
+        channels = observation_space.shape[0]
+        require(
+            channels % frame_stack == 0,
+            "frame_stack",
+            frame_stack,
+            f"a divisor of the observation's {channels} channels (shape {observation_space.shape})",
+        )
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
         self.buffer_size = max(buffer_size // n_envs, 1)
         self.optimize_memory_usage = False
@@ -301,12 +326,10 @@ class FrameStackNStepReplayBuffer(CheckedArguments, ReplayBuffer):
         self.n_start_frames = math.ceil(self.buffer_size / min_episode_length)
 
         action_dtype = np.dtype(self._maybe_cast_dtype(action_space.dtype))
-        frame_bytes = math.prod(self.frame_shape)
         per_slot_bytes = self.action_dim * action_dtype.itemsize + 4 + 1 + 1 + 8 + 8
-        needed = (
-            (self.buffer_size + self.n_start_frames) * n_envs * frame_bytes
-            + self.buffer_size * n_envs * per_slot_bytes
-            + n_envs * (math.prod(self.obs_shape) + 1 + 8 + 8 + 8)
+        env_bytes = math.prod(self.obs_shape) + 1 + 8 + 8 + 8
+        needed = self.memory_needed(
+            buffer_size, self.frame_shape, n_envs, min_episode_length, per_slot_bytes, env_bytes
         )
         available = psutil.virtual_memory().available
         if needed > available:
@@ -365,22 +388,16 @@ class FrameStackNStepReplayBuffer(CheckedArguments, ReplayBuffer):
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        """Rebuild the full-capacity arrays (zeros past the stored rows) of a :meth:`__getstate__` state;
-        a state pickled whole (before saves held only the stored rows) is taken as it is."""
+        """Rebuild the full-capacity arrays (zeros past the stored rows) of a :meth:`__getstate__` state."""
         state = dict(state)
-        if "_start_frames" in state:
-            size = state["buffer_size"]
-            for name in (*type(self).SLOT_ARRAYS, "frames"):
-                stored = state[name]
-                rows = size + state["n_start_frames"] if name == "frames" else size
-                state[name] = np.zeros((rows, *stored.shape[1:]), dtype=stored.dtype)
-                state[name][: len(stored)] = stored
-            starts = state.pop("_start_frames")
-            state["frames"][size : size + len(starts)] = starts
-        else:
-            state.setdefault("_added", state["buffer_size"] + state["pos"] if state["full"] else state["pos"])
-            state.setdefault("frame_segments", ())
-            state.setdefault("segments_folder", None)
+        size = state["buffer_size"]
+        for name in (*type(self).SLOT_ARRAYS, "frames"):
+            stored = state[name]
+            rows = size + state["n_start_frames"] if name == "frames" else size
+            state[name] = np.zeros((rows, *stored.shape[1:]), dtype=stored.dtype)
+            state[name][: len(stored)] = stored
+        starts = state.pop("_start_frames")
+        state["frames"][size : size + len(starts)] = starts
         self.__dict__.update(state)
 
     def needed_starts(self) -> np.ndarray:
@@ -452,7 +469,7 @@ class FrameStackNStepReplayBuffer(CheckedArguments, ReplayBuffer):
         of ``device``, as SB3's ``load_replay_buffer`` makes)."""
         if self.device.type != "cuda":
             return None
-        staging = self.__dict__.get("_staging")  # absent in buffers pickled before staging existed
+        staging = self._staging
         if staging is None or staging.device != self.device:
             staging = self._staging = PinnedStaging(self.device)
         return staging
@@ -760,25 +777,55 @@ class PrioritizedFrameStackNStepReplayBuffer(FrameStackNStepReplayBuffer):
     """
 
     SLOT_ARRAYS = (*FrameStackNStepReplayBuffer.SLOT_ARRAYS, "priorities")
-    argument_ranges: ClassVar[Mapping[str, Bounds]] = {
-        "alpha": AT_LEAST_0,
-        "beta": UNIT,
-        "priority_eps": POSITIVE,
-    }
 
     def __init__(
         self,
-        *args: Any,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_steps: int = 1,
+        gamma: float = 0.99,
+        frame_stack: int = 3,
+        min_episode_length: int = 25,
+        tail_windows: bool = True,
         alpha: float = 0.5,
         beta: float = 0.4,
         priority_eps: float = 1e-6,
-        **kwargs: Any,
     ) -> None:
-        self.check_arguments({"alpha": alpha, "beta": beta, "priority_eps": priority_eps})
-        super().__init__(*args, **kwargs)
+        self.check_priorities(alpha, beta, priority_eps)
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+            n_steps=n_steps,
+            gamma=gamma,
+            frame_stack=frame_stack,
+            min_episode_length=min_episode_length,
+            tail_windows=tail_windows,
+        )
         self.alpha, self.beta, self.priority_eps = alpha, beta, priority_eps
         self.priorities = np.zeros((self.buffer_size, self.n_envs), dtype=np.float64)  # p_i^alpha
         self.max_priority = 1.0
+
+    @classmethod
+    def check_options(cls, alpha: float, beta: float, priority_eps: float, **options: Any) -> None:
+        """The constructor's checks (before anything is built): the base's ``options``, then these."""
+        super().check_options(**options)
+        cls.check_priorities(alpha, beta, priority_eps)
+
+    @staticmethod
+    def check_priorities(alpha: float, beta: float, priority_eps: float) -> None:
+        require(is_number(alpha) and alpha >= 0, "alpha", alpha, "a number >= 0")
+        require(is_number(beta) and 0 <= beta <= 1, "beta", beta, "a number in [0, 1]")
+        require(is_number(priority_eps) and priority_eps > 0, "priority_eps", priority_eps, "a number > 0")
 
     @property
     def nbytes(self) -> int:

@@ -4,7 +4,7 @@ A command's options are a dataclass whose fields are :func:`option` s: the field
 the option's, its metadata the help text, bounds or choices, and flags where they differ from
 ``--field-name``. :func:`parser_for` builds the argparse parser from the dataclass (``--help`` shows
 every default), :func:`parse_options` parses a command line into it, checking each value
-(:func:`sb3_alix.arguments.check_value`) before the dataclass's own ``__post_init__`` runs, and
+(numbers against the option's ``at_least`` / ``at_most`` / ``above``) before the dataclass's own ``__post_init__`` runs, and
 :func:`run_command` runs a command's ``main``: a bad input ends it with the one line
 ``<prog>: error: <message>`` and exit status 2.
 
@@ -25,10 +25,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from sb3_alix.arguments import Bounds, check_value
+from sb3_alix.checks import require
 
 Options = TypeVar("Options")
-SEED_BOUNDS = Bounds(0, 2**32 - 1)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -44,7 +43,9 @@ class OptionSpec:
 
     help: str
     flags: tuple[str, ...] = ()
-    bounds: Bounds | None = None
+    at_least: float | None = None
+    at_most: float | None = None
+    above: float | None = None
     choices: tuple[str, ...] | None = None
     metavar: str | None = None
     convert: Callable[[str], Any] | None = None
@@ -55,18 +56,27 @@ def option(
     *,
     help: str,  # noqa: A002 (argparse's name)
     flags: Sequence[str] = (),
-    bounds: Bounds | None = None,
+    at_least: float | None = None,
+    at_most: float | None = None,
+    above: float | None = None,
     choices: Sequence[str] | None = None,
     metavar: str | None = None,
     convert: Callable[[str], Any] | None = None,
 ) -> Any:
     """A dataclass field that is a command-line option. No ``default``: the option is required.
     ``flags``: its spellings (default ``--field-name``; one name without a dash: a required positional
-    argument shown as that name); ``bounds`` / ``choices``: the numbers or strings allowed (checked for
-    each value); ``convert``: text -> value where the type's own constructor does not read the text (e.g.
+    argument shown as that name); ``at_least`` / ``at_most`` / ``above`` / ``choices``: the numbers or
+    strings allowed (checked for each value); ``convert``: text -> value where the type's own constructor does not read the text (e.g.
     frames written ``1e5``)."""
     spec = OptionSpec(
-        help, tuple(flags), bounds, None if choices is None else tuple(choices), metavar, convert
+        help,
+        tuple(flags),
+        at_least,
+        at_most,
+        above,
+        None if choices is None else tuple(choices),
+        metavar,
+        convert,
     )
     return dataclasses.field(default=default, metadata={"option": spec})
 
@@ -186,7 +196,24 @@ def check_options(options: type, values: dict[str, Any]) -> None:
         if spec.convert is not None:
             continue  # its converter read and checked the text
         for value in values[field.name] if several else (values[field.name],):
-            check_value(flags_of(field)[-1], value, kind, spec.bounds, spec.choices)
+            _check_value(flags_of(field)[-1], value, spec)
+
+
+def _check_value(flag: str, value: Any, spec: OptionSpec) -> None:
+    """A number within the option's limits, a string among its choices."""
+    if spec.choices is not None:
+        require(value in spec.choices, flag, value, f"one of {', '.join(map(repr, spec.choices))}")
+    limits = {">=": spec.at_least, "<=": spec.at_most, ">": spec.above}
+    allowed = " and ".join(f"{sign} {_number(limit)}" for sign, limit in limits.items() if limit is not None)
+    if allowed:
+        ok = (spec.at_least is None or value >= spec.at_least) and (
+            spec.at_most is None or value <= spec.at_most
+        )
+        require(ok and (spec.above is None or value > spec.above), flag, value, allowed)
+
+
+def _number(limit: float) -> str:
+    return str(int(limit)) if float(limit).is_integer() else f"{limit:g}"
 
 
 def parse_options(

@@ -31,6 +31,8 @@ from typing import Any
 
 import torch as th
 
+from sb3_alix.checks import BadArgument
+
 __all__ = ["RECOMPILE_LIMIT", "allow_recompiles", "check_compile", "inductor_options"]
 
 RECOMPILE_LIMIT = 64
@@ -53,13 +55,15 @@ def inductor_options(device: th.device, cuda_graphs: bool = True) -> dict[str, A
 
 
 def check_compile(device: th.device, name: str = "compile") -> None:
-    """One ``ValueError`` line naming the switch where inductor cannot compile for ``device``: an
-    unsupported Python, no C++ compiler (CPU), no Triton (CUDA) or another device type."""
-    prefix = f"{name} = True: torch.compile"
+    """Refuse the switch ``name`` (a :class:`~sb3_alix.checks.BadArgument`) where inductor cannot
+    compile for ``device``: an unsupported Python, no C++ compiler (CPU), no Triton (CUDA) or another
+    device type."""
+    prefix = "False here: torch.compile"
     if not th._dynamo.is_dynamo_supported():
-        raise ValueError(
-            f"{prefix} does not support Python {sys.version.split()[0]} in torch {th.__version__}; "
-            f"leave {name} off"
+        raise BadArgument(
+            name,
+            True,
+            f"{prefix} does not support Python {sys.version.split()[0]} in torch {th.__version__}",
         )
     if device.type == "cpu":
         from torch._inductor.cpp_builder import get_cpp_compiler
@@ -69,17 +73,21 @@ def check_compile(device: th.device, name: str = "compile") -> None:
         except Exception as error:  # inductor's InvalidCxxCompiler, or an OS error running it
             message = str(error).strip()
             reason = message.splitlines()[0] if message else type(error).__name__
-            raise ValueError(
+            raise BadArgument(
+                name,
+                True,
                 f"{prefix} needs a C++ compiler on the CPU and found none ({reason}); install g++ "
-                f"(or point CXX at one) or leave {name} off"
+                "(or point CXX at one)",
             ) from None
     elif device.type == "cuda":
         from torch.utils._triton import has_triton
 
         if not has_triton():
-            raise ValueError(
+            raise BadArgument(
+                name,
+                True,
                 f"{prefix} needs Triton on CUDA and this torch has none (pip install triton, matching "
-                f"torch {th.__version__}), or leave {name} off"
+                f"torch {th.__version__})",
             )
     else:
-        raise ValueError(f"{prefix} runs on 'cpu' or 'cuda' devices, not {device.type!r}; leave {name} off")
+        raise BadArgument(name, True, f"{prefix} runs on 'cpu' or 'cuda' devices, not {device.type!r}")

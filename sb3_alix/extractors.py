@@ -27,7 +27,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, CheckedArguments, Where, annotations_of, source
+from sb3_alix.checks import BadArgument, check_kwargs, is_bool, is_int, require
 from sb3_alix.fast_path import PRECISIONS, autocast, memory_format
 from sb3_alix.layers import (
     ALIX,
@@ -36,9 +36,11 @@ from sb3_alix.layers import (
     AdaptiveShift,
     NDProbe,
     RandomShift,
+    check_pad,
+    check_radius,
     device_form_active,
 )
-from sb3_alix.recipes import PRESETS, recipe
+from sb3_alix.recipes import recipe
 
 REGULARIZERS = ("alix", "lix", "shift", "adaptive_shift", "none")
 ARCHITECTURES = {
@@ -56,7 +58,7 @@ def conv_output_hw(size: int, strides: tuple[int, ...]) -> int:
     return size
 
 
-class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
+class ALIXCnn(BaseFeaturesExtractor):
     """Convolutional encoder with a pixel-RL regulariser, then ``Linear -> LayerNorm -> Tanh``.
 
     :param observation_space: channel-first image ``Box`` ``(C, H, W)``, e.g. ``(9, 84, 84)``.
@@ -89,15 +91,6 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
         agents call it in ``train()``, after the critic's backward).
     """
 
-    argument_ranges = {"features_dim": AT_LEAST_1, "lix_shift": AT_LEAST_0, "shift_pad": AT_LEAST_0}
-    argument_choices = {
-        "arch": tuple(ARCHITECTURES),
-        "regularizer": REGULARIZERS,
-        "alix_layers": ("all", "last"),
-        "preset": tuple(PRESETS),
-        "precision": PRECISIONS,
-    }
-
     def __init__(
         self,
         observation_space: gym.Space,
@@ -117,16 +110,18 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
         channels_last: bool = False,
         dual_step_in_backward: bool = True,
     ) -> None:
-        self.check_arguments(self.given(locals()))
-        _check_image_space(observation_space, normalized_image)
+        self.check_options(
+            features_dim, arch, regularizer, alix_layers, preset, per_sample, lix_shift, shift_pad,
+            projection, normalized_image, alix_kwargs, adaptive_shift, precision, channels_last,
+            dual_step_in_backward,
+        )  # fmt: skip
+        _check_image_space(observation_space, normalized_image, arch)
         numbers = recipe(preset, arch)
         alix_layers = alix_layers or numbers.alix_layers
 
         n_channels, height, width = observation_space.shape
         strides = ARCHITECTURES[arch]
         out_h, out_w = conv_output_hw(height, strides), conv_output_hw(width, strides)
-        if out_h < 1 or out_w < 1:
-            raise ValueError(f"image {height}x{width} is too small for the {arch} encoder (needs >= 15x15)")
         conv_dim = 32 * out_h * out_w
         super().__init__(observation_space, features_dim if projection else conv_dim)
         self.arch, self.regularizer = arch, regularizer
@@ -218,21 +213,59 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
         finally:
             self.nd_probe.steps_paused = previous
 
-    @classmethod
-    def check_combination(cls, arguments: dict, where: Where = "", prefix: str = "") -> None:
-        shared = arguments.get("adaptive_shift")
-        if shared is not None and arguments["regularizer"] not in ("alix", "adaptive_shift"):
-            raise ValueError(
-                f"{prefix}adaptive_shift (a shared S){source(where, prefix + 'adaptive_shift')}: needs regularizer 'alix' or 'adaptive_shift', "
-                f"not {arguments['regularizer']!r}"
-            )
-        if arguments.get("alix_kwargs"):
-            allowed = annotations_of(AdaptiveShift)
-            unknown = sorted(set(arguments["alix_kwargs"]) - set(allowed))
-            if unknown:
-                raise ValueError(
-                    f"{prefix}alix_kwargs.{unknown[0]}{source(where, prefix + 'alix_kwargs')}: unknown; valid: {', '.join(sorted(allowed))}"
-                )
+    @staticmethod
+    def check_options(
+        features_dim: int,
+        arch: str,
+        regularizer: str,
+        alix_layers: str | None,
+        preset: str | None,
+        per_sample: bool,
+        lix_shift: float,
+        shift_pad: int,
+        projection: bool,
+        normalized_image: bool,
+        alix_kwargs: dict | None,
+        adaptive_shift: AdaptiveShift | None,
+        precision: str,
+        channels_last: bool,
+        dual_step_in_backward: bool,
+    ) -> None:
+        """The constructor's checks of its options (before anything is built; a front end calls them
+        on kwargs with :func:`~sb3_alix.checks.check_kwargs`)."""
+        require(is_int(features_dim) and features_dim >= 1, "features_dim", features_dim, "an int >= 1")
+        require(arch in ARCHITECTURES, "arch", arch, f"one of {', '.join(map(repr, ARCHITECTURES))}")
+        require(
+            regularizer in REGULARIZERS,
+            "regularizer",
+            regularizer,
+            f"one of {', '.join(map(repr, REGULARIZERS))}",
+        )
+        require(alix_layers in (None, "all", "last"), "alix_layers", alix_layers, "'all', 'last' or None")
+        numbers = recipe(preset, arch)
+        flags = {
+            "per_sample": per_sample,
+            "projection": projection,
+            "normalized_image": normalized_image,
+            "channels_last": channels_last,
+            "dual_step_in_backward": dual_step_in_backward,
+        }
+        for name, flag in flags.items():
+            require(is_bool(flag), name, flag, "a bool (True/False)")
+        check_radius("lix_shift", lix_shift)
+        check_pad("shift_pad", shift_pad)
+        require(precision in PRECISIONS, "precision", precision, f"one of {', '.join(map(repr, PRECISIONS))}")
+        adaptive = regularizer in ("alix", "adaptive_shift")
+        require(
+            adaptive_shift is None or (isinstance(adaptive_shift, AdaptiveShift) and adaptive),
+            "adaptive_shift",
+            adaptive_shift,
+            "None, or an AdaptiveShift to share with regularizer 'alix' or 'adaptive_shift'",
+        )
+        if alix_kwargs is not None:
+            bound = {"max_shift": float(shift_pad)} if regularizer == "adaptive_shift" else {}
+            shift_kwargs = {**numbers.shift.as_kwargs(), **bound, **alix_kwargs}
+            check_kwargs(shift_kwargs, AdaptiveShift, AdaptiveShift.check_options, "alix_kwargs")
 
     def preprocess(self, observations: th.Tensor) -> th.Tensor:
         """Observations -> the input of :attr:`convs`: ``uint8`` pixels (as replay buffers store them
@@ -269,22 +302,25 @@ class ALIXCnn(CheckedArguments, BaseFeaturesExtractor):
         return self.project(self.feature_maps(observations))
 
 
-def _check_image_space(space: gym.Space, normalized_image: bool) -> None:
+def _check_image_space(space: gym.Space, normalized_image: bool, arch: str) -> None:
     expected = (
         "a channel-first image Box (C, H, W) of uint8 in [0, 255], e.g. (9, 84, 84) for 3 stacked RGB frames"
     )
     if not isinstance(space, gym.spaces.Box) or len(space.shape) != 3:
-        raise ValueError(f"ALIXCnn needs {expected}; got {space}")
+        raise BadArgument("observation_space", space, expected)
     if not is_image_space(space, check_channels=False, normalized_image=normalized_image):
-        raise ValueError(
-            f"ALIXCnn needs {expected} (or floats with normalized_image=True); got {space} "
-            f"with dtype {space.dtype}"
-        )
-    n_channels, height, width = space.shape
-    if n_channels > min(height, width):
-        raise ValueError(
-            f"ALIXCnn needs {expected}; got shape {space.shape}, which looks channel-last "
-            f"(SB3's VecTransposeImage puts channels first)"
+        raise BadArgument("observation_space", space, f"{expected} (or floats with normalized_image=True)")
+    _, height, width = space.shape
+    strides = ARCHITECTURES[arch]
+    if min(conv_output_hw(height, strides), conv_output_hw(width, strides)) < 1:
+        if space.shape[-1] < min(space.shape[:2]):  # e.g. (84, 84, 9)
+            raise BadArgument(
+                "observation_space",
+                space,
+                f"{expected}; this one looks channel-last (SB3's VecTransposeImage puts channels first)",
+            )
+        raise BadArgument(
+            "observation_space", space, f"{expected} of at least 15x15 for the {arch!r} encoder"
         )
 
 

@@ -35,6 +35,8 @@ import torch as th
 import torch.nn.functional as F
 from torch import nn
 
+from sb3_alix.checks import is_int, is_number, require
+
 __all__ = [
     "ALIX",
     "LIX",
@@ -316,6 +318,16 @@ def sample_shifts(
     return unit * th.as_tensor(max_shift, device=device, dtype=unit.dtype)
 
 
+def check_radius(name: str, radius: float) -> None:
+    """A fixed LIX radius (``LIX``'s ``radius``, ``ALIXCnn``'s ``lix_shift``)."""
+    require(is_number(radius) and radius >= 0, name, radius, "a number >= 0 (pixels)")
+
+
+def check_pad(name: str, pad: int) -> None:
+    """The pad of the image shifts (``RandomShift``'s ``pad``, ``ALIXCnn``'s ``shift_pad``)."""
+    require(is_int(pad) and pad >= 0, name, pad, "an int >= 0 (pixels)")
+
+
 class _TrainOnlyRegularizer(nn.Module):
     """Base of the layers that act only in training mode.
 
@@ -359,8 +371,7 @@ class LIX(_TrainOnlyRegularizer):
 
     def __init__(self, radius: float = 1.25, per_sample: bool = False) -> None:
         super().__init__()
-        if radius < 0:
-            raise ValueError(f"radius = {radius!r}: must be >= 0 (pixels)")
+        check_radius("radius", radius)
         self.fixed_radius = float(radius)
         self.per_sample = per_sample
 
@@ -489,11 +500,8 @@ class AdaptiveShift(nn.Module):
         min_shift: float = 0.0,
         max_shift: float = 2.5,
     ) -> None:
+        self.check_options(initial_shift, nd_target, lr, betas, eps, min_shift, max_shift)
         super().__init__()
-        if not min_shift <= initial_shift <= max_shift:
-            raise ValueError(f"initial_shift={initial_shift} must lie in [{min_shift}, {max_shift}] pixels")
-        if lr <= 0 or not all(0 <= b < 1 for b in betas):
-            raise ValueError(f"need lr > 0 and betas in [0, 1), got lr={lr}, betas={betas}")
         self.nd_target, self.lr, self.betas, self.eps = float(nd_target), float(lr), tuple(betas), float(eps)
         self.min_shift, self.max_shift = float(min_shift), float(max_shift)
         self.register_buffer("S", th.tensor(float(initial_shift)))
@@ -501,6 +509,42 @@ class AdaptiveShift(nn.Module):
         self.register_buffer("adam_v", th.tensor(0.0))
         self.register_buffer("adam_steps", th.tensor(0, dtype=th.long))
         self._step = self._adam_step
+
+    @staticmethod
+    def check_options(
+        initial_shift: float,
+        nd_target: float,
+        lr: float,
+        betas: tuple[float, float],
+        eps: float,
+        min_shift: float,
+        max_shift: float,
+    ) -> None:
+        """The constructor's checks (before anything is built)."""
+        require(is_number(max_shift) and max_shift >= 0, "max_shift", max_shift, "a number >= 0 (pixels)")
+        require(
+            is_number(min_shift) and 0 <= min_shift <= max_shift,
+            "min_shift",
+            min_shift,
+            f"a number in [0, max_shift = {max_shift}] (pixels)",
+        )
+        require(
+            is_number(initial_shift) and min_shift <= initial_shift <= max_shift,
+            "initial_shift",
+            initial_shift,
+            f"a number in [min_shift, max_shift] = [{min_shift}, {max_shift}] (pixels)",
+        )
+        require(is_number(nd_target) and nd_target >= 0, "nd_target", nd_target, "a number >= 0 (ND is)")
+        require(is_number(lr) and lr > 0, "lr", lr, "a number > 0")
+        require(
+            isinstance(betas, tuple | list)
+            and len(betas) == 2
+            and all(is_number(b) and 0 <= b < 1 for b in betas),
+            "betas",
+            betas,
+            "a pair of numbers in [0, 1)",
+        )
+        require(is_number(eps) and eps > 0, "eps", eps, "a number > 0")
 
     def compile_step(self, **compile_kwargs) -> None:
         """Take :meth:`dual_step` with ``torch.compile(**compile_kwargs)`` of the same step."""
@@ -571,8 +615,7 @@ class NDProbe(nn.Module):
 
     def __init__(self, shift: AdaptiveShift | None = None, log_every: int = 1) -> None:
         super().__init__()
-        if not (isinstance(log_every, int) and log_every >= 1):
-            raise ValueError(f"log_every = {log_every!r}: must be an int >= 1")
+        require(is_int(log_every) and log_every >= 1, "log_every", log_every, "an int >= 1")
         # not a submodule: the owner of ``shift`` registers it once (see ALIX)
         object.__setattr__(self, "shift", shift)
         self.log_every = log_every
@@ -653,8 +696,7 @@ class RandomShift(_TrainOnlyRegularizer):
 
     def __init__(self, pad: int = 4) -> None:
         super().__init__()
-        if pad < 0:
-            raise ValueError(f"pad must be >= 0, got {pad}")
+        check_pad("pad", pad)
         self.pad = int(pad)
 
     def forward(self, x: th.Tensor) -> th.Tensor:

@@ -16,6 +16,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from sb3_alix.checks import require
+
 __all__ = ["DEFAULT_PRESET", "PRESETS", "Recipe", "ShiftSettings", "recipe"]
 
 
@@ -70,6 +72,5 @@ DEFAULT_PRESET = {"drqv2": "released", "atari": "atari"}
 def recipe(preset: str | None, arch: str = "drqv2") -> Recipe:
     """The recipe named ``preset`` (``None``: the default of ``arch``)."""
     name = preset or DEFAULT_PRESET[arch]
-    if name not in PRESETS:
-        raise ValueError(f"preset = {name!r}: must be one of {', '.join(map(repr, PRESETS))}")
+    require(name in PRESETS, "preset", name, f"one of {', '.join(map(repr, PRESETS))}")
     return PRESETS[name]

@@ -4,8 +4,7 @@
 last record (paper section 3.3, eq. 2). The critic's encoder logs under ``alix/``; another encoder
 under ``alix/<module path>/`` (e.g. ``alix/actor/S`` for SAC's actor extractor). :func:`record_updates`
 writes them to the SB3 logger (our agents' ``train()``, ``ALIXLoggingCallback``); the offline
-experiment's curves carry the same keys, and its results files of before read through
-:data:`LEGACY_KEYS`.
+experiment's curves carry the same keys.
 """
 
 from __future__ import annotations
@@ -30,10 +29,6 @@ def alix_key(scalar: str, prefix: str = ALIX_PREFIX) -> str:
     if scalar not in (SHIFT, ND):
         raise ValueError(f"scalar = {scalar!r}: must be {SHIFT!r} or {ND!r}")
     return f"{prefix}/{scalar}"
-
-
-#: Column names of results files written before this table, and the key each now reads as.
-LEGACY_KEYS = {"alix_S": alix_key(SHIFT), "nd_train": alix_key(ND)}
 
 
 def record_updates(

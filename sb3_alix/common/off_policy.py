@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import abc
 import contextlib
-import inspect
 import io
 import json
 import pathlib
@@ -23,27 +22,20 @@ import zipfile
 from collections.abc import Iterable, Iterator
 from typing import Any, ClassVar
 
+import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import open_path
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFrequencyUnit
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFrequencyUnit
 from stable_baselines3.common.utils import get_device
 
-from sb3_alix.arguments import (
-    AT_LEAST_0,
-    AT_LEAST_1,
-    OPEN_UNIT,
-    POSITIVE,
-    UNIT,
-    Bounds,
-    CheckedArguments,
-    Where,
-    source,
-)
 from sb3_alix.buffers import FrameStackNStepReplayBuffer, ready_to_sample
+from sb3_alix.checks import MAX_SEED, BadArgument, check_kwargs, is_bool, is_int, is_number, require
+from sb3_alix.common.policies import ALIXPolicy
 from sb3_alix.compiling import check_compile
 from sb3_alix.extractors import REGULARIZERS, ALIXCnn
 from sb3_alix.fast_path import PRECISIONS
@@ -91,6 +83,20 @@ def polyak_average(params: Iterable[th.Tensor], target_params: Iterable[th.Tenso
         th._foreach_add_(targets, params, alpha=tau)
 
 
+def check_train_freq(train_freq: Any) -> None:
+    """``train_freq``: agent steps between updates, or SB3's ``(count, unit)`` pair."""
+    units = tuple(unit.value for unit in TrainFrequencyUnit)
+    count, unit = (
+        train_freq if isinstance(train_freq, tuple) and len(train_freq) == 2 else (train_freq, "step")
+    )
+    require(
+        is_int(count) and count >= 1 and unit in units,
+        "train_freq",
+        train_freq,
+        f"an int >= 1, or a pair (an int >= 1, one of {', '.join(map(repr, units))})",
+    )
+
+
 def saved_by(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
     """The class that saved the SB3 model zip at ``path`` (``saved_by`` in its data, which
     :class:`~sb3_alix.saving.AtomicSave` records); ``None`` where the zip has none, or is no SB3 zip."""
@@ -119,26 +125,26 @@ def merge_options(options: dict[str, Any] | None, given: dict[str, Any], path: s
     return merged
 
 
-class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
-    """Base of our agents. A subclass takes ``arguments = self.given(locals(), "options")`` first in its
-    constructor (its ``**options`` are the base's keyword options below), checks them
-    (``self.check_arguments(arguments)``), passes ``self.base_arguments(arguments)`` to
-    ``super().__init__``, sets its own attributes and then calls ``_setup_model``.
+class ALIXOffPolicyAlgorithm(AtomicSave, OffPolicyAlgorithm):
+    """Base of our agents. A subclass's constructor lists every argument with its default, checks its
+    own first (plain code, before anything is built), passes the base's below on by name to
+    ``super().__init__`` (which checks them, nested kwargs included, before SB3 builds anything), sets
+    its own attributes and then calls ``_setup_model``.
 
-    :param obs_frame_stack: frames per observation, each stored once by the replay buffer; default
-        (``None``): the env's (its ``frame_stack`` attribute, or gymnasium's ``FrameStackObservation``
+    :param obs_frame_stack: frames per observation, each stored once by the replay buffer; ``None``:
+        the env's (its ``frame_stack`` attribute, or gymnasium's ``FrameStackObservation``
         ``stack_size``). Given, it must match what the env states.
-    :param regularizer: the encoder's regulariser (class default; :mod:`sb3_alix.extractors`).
+    :param regularizer: the encoder's regulariser; ``None``: the class's (:mod:`sb3_alix.extractors`).
     :param lix_in_target: encode the TD target's next observations with the regulariser active, as the
         released code does (``True``), or without it.
-    :param precision: ``"float32"`` (default) or ``"bf16"``: the encoder's conv stack under a bfloat16
+    :param precision: ``"float32"`` or ``"bf16"``: the encoder's conv stack under a bfloat16
         autocast, float32 weights, heads, losses, ND and ``S`` (:mod:`sb3_alix.fast_path`).
     :param channels_last: the encoder convolves in channels-last memory format.
     :param compile: compile the encoders' conv stacks, the heads, ND and the dual step with
         ``torch.compile`` (inductor; on CUDA replaying CUDA graphs), and step Adam fused; the losses and
         the rest of the update stay eager (:mod:`sb3_alix.compiling`). Refused in one line where inductor
         cannot run on the device.
-    :param replay_buffer_class: default: :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer` (DQNALIX:
+    :param replay_buffer_class: ``None``: :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer` (DQNALIX:
         its prioritised variant), with the agent's ``n_steps``, ``gamma``, frame stack and the recipe's
         ``tail_windows``, updated by ``replay_buffer_kwargs``.
     :param stats_window_size, tensorboard_log, verbose, seed, device: SB3's.
@@ -152,37 +158,12 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
     saved_optimizers: ClassVar[tuple[str, ...]]
     encoder: ALIXCnn
 
-    argument_ranges = {
-        "learning_rate": POSITIVE,
-        "buffer_size": AT_LEAST_1,
-        "learning_starts": AT_LEAST_0,
-        "batch_size": AT_LEAST_1,
-        "tau": OPEN_UNIT,
-        "gamma": UNIT,
-        "train_freq": AT_LEAST_1,
-        "gradient_steps": Bounds(1, also=(-1,), note="as many as the env steps collected"),
-        "n_steps": AT_LEAST_1,
-        "obs_frame_stack": AT_LEAST_1,
-        "stats_window_size": AT_LEAST_1,
-    }
-    argument_choices = {
-        "regularizer": REGULARIZERS,
-        "precision": PRECISIONS,
-        "train_freq": tuple(unit.value for unit in TrainFrequencyUnit),  # the unit of a (count, unit) pair
-    }
-
-    @staticmethod
-    def base_arguments(arguments: dict[str, Any]) -> dict[str, Any]:
-        """The base constructor's arguments among a subclass constructor's ``arguments``."""
-        names = inspect.signature(ALIXOffPolicyAlgorithm.__init__).parameters
-        return {name: value for name, value in arguments.items() if name in names and name != "self"}
-
     def __init__(
         self,
         *,
-        policy: Any,
-        env: Any,
-        learning_rate: Any,
+        policy: str | type[ALIXPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule,
         buffer_size: int,
         learning_starts: int,
         batch_size: int,
@@ -193,39 +174,87 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         n_steps: int,
         obs_frame_stack: int | None,
         policy_kwargs: dict[str, Any] | None,
-        regularizer: str | None = None,
-        lix_in_target: bool = True,
-        precision: str = "float32",
-        channels_last: bool = False,
-        compile: bool = False,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
+        regularizer: str | None,
+        lix_in_target: bool,
+        precision: str,
+        channels_last: bool,
+        compile: bool,
+        replay_buffer_class: type[ReplayBuffer] | None,
+        replay_buffer_kwargs: dict[str, Any] | None,
+        stats_window_size: int,
+        tensorboard_log: str | None,
+        verbose: int,
+        seed: int | None,
+        device: th.device | str,
     ) -> None:
-        policy_kwargs = dict(policy_kwargs or {})
-        # the fast path only when asked, so a float32 run's kwargs are what they always were
-        fast_path = {"precision": precision, "channels_last": channels_last}
-        given = {
-            "regularizer": regularizer,
-            **{k: v for k, v in fast_path.items() if v not in ("float32", False)},
-        }
-        encoder_kwargs = merge_options(
-            policy_kwargs.get("encoder_kwargs"),
-            {k: v for k, v in given.items() if v is not None},
-            "policy_kwargs.encoder_kwargs",
+        require(
+            callable(learning_rate) or (is_number(learning_rate) and learning_rate > 0),
+            "learning_rate",
+            learning_rate,
+            "a number > 0 or a schedule (callable)",
         )
-        encoder_kwargs.setdefault("regularizer", self.default_regularizer)
-        policy_kwargs["encoder_kwargs"] = encoder_kwargs
-        if compile and policy_kwargs.get("optimizer_class", th.optim.Adam) in (th.optim.Adam, th.optim.AdamW):
-            # one fused kernel per optimizer step, not a dozen ops per parameter (unless the user chose)
-            policy_kwargs["optimizer_kwargs"] = {
-                "fused": True,
-                **(policy_kwargs.get("optimizer_kwargs") or {}),
-            }
+        require(is_int(buffer_size) and buffer_size >= 1, "buffer_size", buffer_size, "an int >= 1")
+        require(
+            is_int(learning_starts) and learning_starts >= 0,
+            "learning_starts",
+            learning_starts,
+            "an int >= 0",
+        )
+        require(
+            is_int(batch_size) and 1 <= batch_size <= buffer_size,
+            "batch_size",
+            batch_size,
+            f"an int in [1, buffer_size = {buffer_size}]",
+        )
+        require(is_number(tau) and 0 < tau <= 1, "tau", tau, "a number in (0, 1]")
+        require(is_number(gamma) and 0 <= gamma <= 1, "gamma", gamma, "a number in [0, 1]")
+        check_train_freq(train_freq)
+        require(
+            is_int(gradient_steps) and (gradient_steps >= 1 or gradient_steps == -1),
+            "gradient_steps",
+            gradient_steps,
+            "an int >= 1, or -1 (as many as the env steps collected)",
+        )
+        require(is_int(n_steps) and n_steps >= 1, "n_steps", n_steps, "an int >= 1")
+        require(
+            obs_frame_stack is None or (is_int(obs_frame_stack) and obs_frame_stack >= 1),
+            "obs_frame_stack",
+            obs_frame_stack,
+            "an int >= 1, or None (the env's)",
+        )
+        require(
+            regularizer is None or regularizer in REGULARIZERS,
+            "regularizer",
+            regularizer,
+            f"one of {', '.join(map(repr, REGULARIZERS))}, or None ({type(self).__name__}'s: {self.default_regularizer!r})",
+        )
+        for name, flag in {
+            "lix_in_target": lix_in_target,
+            "channels_last": channels_last,
+            "compile": compile,
+        }.items():
+            require(is_bool(flag), name, flag, "a bool (True/False)")
+        require(precision in PRECISIONS, "precision", precision, f"one of {', '.join(map(repr, PRECISIONS))}")
+        require(
+            is_int(stats_window_size) and stats_window_size >= 1,
+            "stats_window_size",
+            stats_window_size,
+            "an int >= 1",
+        )
+        require(is_int(verbose) and 0 <= verbose <= 2, "verbose", verbose, "0, 1 or 2")
+        require(
+            seed is None or (is_int(seed) and 0 <= seed <= MAX_SEED),
+            "seed",
+            seed,
+            f"an int in [0, {MAX_SEED}], or None",
+        )
+        if compile:
+            check_compile(get_device(device))
+        policy_kwargs = self._merged_policy_kwargs(
+            policy_kwargs, regularizer, precision, channels_last, compile
+        )
+        self._check_policy(policy, policy_kwargs)
+        self._check_replay(replay_buffer_class, replay_buffer_kwargs, buffer_size)
         super().__init__(
             policy,
             env,
@@ -255,37 +284,85 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         self.lix_in_target = lix_in_target
         self.compile = compile
 
-    @classmethod
-    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
-        """``batch_size <= buffer_size``; ``policy_kwargs`` against the policy, ``replay_buffer_kwargs``
-        against the buffer the agent builds (less what SB3 passes it itself)."""
-        if arguments.get("compile"):
-            check_compile(get_device(arguments.get("device", "auto")), f"{prefix}compile")
-        batch, buffer = arguments["batch_size"], arguments["buffer_size"]
-        if batch > buffer:
-            raise ValueError(
-                f"{prefix}batch_size = {batch}{source(where, prefix + 'batch_size')} is larger than "
-                f"buffer_size = {buffer}{source(where, prefix + 'buffer_size')}: batch_size must be <= buffer_size"
+    def _merged_policy_kwargs(
+        self,
+        policy_kwargs: dict[str, Any] | None,
+        regularizer: str | None,
+        precision: str,
+        channels_last: bool,
+        compile: bool,
+    ) -> dict[str, Any]:
+        """``policy_kwargs`` with the agent's encoder options in ``encoder_kwargs`` (the fast path only
+        when asked, so a float32 run's kwargs are what they always were) and, with ``compile``, fused Adam."""
+        require(
+            policy_kwargs is None or isinstance(policy_kwargs, dict),
+            "policy_kwargs",
+            policy_kwargs,
+            "a dict or None",
+        )
+        policy_kwargs = dict(policy_kwargs or {})
+        encoder_kwargs = policy_kwargs.get("encoder_kwargs")
+        require(
+            encoder_kwargs is None or isinstance(encoder_kwargs, dict),
+            "policy_kwargs.encoder_kwargs",
+            encoder_kwargs,
+            "a dict of ALIXCnn arguments, or None",
+        )
+        given = {"regularizer": regularizer, "precision": precision, "channels_last": channels_last}
+        given = {k: v for k, v in given.items() if v not in (None, "float32", False)}
+        encoder_kwargs = merge_options(encoder_kwargs, given, "policy_kwargs.encoder_kwargs")
+        encoder_kwargs.setdefault("regularizer", self.default_regularizer)
+        policy_kwargs["encoder_kwargs"] = encoder_kwargs
+        if compile and policy_kwargs.get("optimizer_class", th.optim.Adam) in (th.optim.Adam, th.optim.AdamW):
+            # one fused kernel per optimizer step, not a dozen ops per parameter (unless the user chose)
+            policy_kwargs["optimizer_kwargs"] = {
+                "fused": True,
+                **(policy_kwargs.get("optimizer_kwargs") or {}),
+            }
+        return policy_kwargs
+
+    def _check_policy(self, policy: str | type, policy_kwargs: dict[str, Any]) -> None:
+        """``policy``: an alias or a policy class; ours get ``policy_kwargs`` checked by their
+        ``check_options`` (the encoder's inside)."""
+        aliases = ", ".join(map(repr, self.policy_aliases))
+        policy_cls = self.policy_aliases.get(policy, policy) if isinstance(policy, str) else policy
+        require(
+            isinstance(policy_cls, type) and issubclass(policy_cls, BasePolicy),
+            "policy",
+            policy,
+            f"one of {aliases}, or a policy class",
+        )
+        if issubclass(policy_cls, ALIXPolicy):
+            check_kwargs(policy_kwargs, policy_cls, policy_cls.check_options, "policy_kwargs")
+
+    def _check_replay(
+        self, buffer_class: type[ReplayBuffer] | None, kwargs: dict[str, Any] | None, buffer_size: int
+    ) -> None:
+        """``replay_buffer_kwargs`` leave out what SB3 passes itself; ours are checked by the buffer's
+        ``check_options``."""
+        require(
+            buffer_class is None
+            or (isinstance(buffer_class, type) and issubclass(buffer_class, ReplayBuffer)),
+            "replay_buffer_class",
+            buffer_class,
+            "a ReplayBuffer subclass, or None (the agent's)",
+        )
+        require(kwargs is None or isinstance(kwargs, dict), "replay_buffer_kwargs", kwargs, "a dict or None")
+        for name in SB3_BUFFER_ARGUMENTS:
+            require(
+                name not in (kwargs or {}),
+                f"replay_buffer_kwargs.{name}",
+                (kwargs or {}).get(name),
+                "left out: the agent sets it (use the agent's own argument)",
             )
-        sb3_sets = sorted(set(arguments.get("replay_buffer_kwargs") or {}) & SB3_BUFFER_ARGUMENTS)
-        if sb3_sets:
-            path = f"{prefix}replay_buffer_kwargs.{sb3_sets[0]}"
-            raise ValueError(
-                f"{path} = {arguments['replay_buffer_kwargs'][sb3_sets[0]]!r}{source(where, path)}: set by the "
-                f"agent itself ({', '.join(sorted(SB3_BUFFER_ARGUMENTS))}); use the agent's own argument"
-            )
-        policy = arguments["policy"]
-        policy_cls = cls.policy_aliases.get(policy, policy) if isinstance(policy, str) else policy
-        if isinstance(policy_cls, type) and issubclass(policy_cls, CheckedArguments):
-            policy_cls.check_arguments(arguments.get("policy_kwargs") or {}, where, f"{prefix}policy_kwargs.")
-        buffer_cls = arguments.get("replay_buffer_class") or cls.default_buffer_class(arguments)
-        if issubclass(buffer_cls, CheckedArguments) and arguments.get("replay_buffer_kwargs"):
-            buffer_cls.check_arguments(
-                arguments["replay_buffer_kwargs"], where, f"{prefix}replay_buffer_kwargs."
+        buffer_class = buffer_class or self.default_buffer_class()
+        if issubclass(buffer_class, FrameStackNStepReplayBuffer):
+            fixed = {"buffer_size": buffer_size, "n_envs": 1, "optimize_memory_usage": False}
+            check_kwargs(
+                kwargs or {}, buffer_class, buffer_class.check_options, "replay_buffer_kwargs", fixed
             )
 
-    @classmethod
-    def default_buffer_class(cls, arguments: dict[str, Any]) -> type[FrameStackNStepReplayBuffer]:
+    def default_buffer_class(self) -> type[FrameStackNStepReplayBuffer]:
         """The replay buffer the agent builds unless ``replay_buffer_class`` names one."""
         return FrameStackNStepReplayBuffer
 
@@ -301,12 +378,19 @@ class ALIXOffPolicyAlgorithm(CheckedArguments, AtomicSave, OffPolicyAlgorithm):
         )
 
     def _setup_model(self) -> None:
+        space = self.observation_space
+        if not (isinstance(space, spaces.Box) and len(space.shape) == 3 and space.dtype == np.uint8):
+            raise BadArgument(
+                "env.observation_space",
+                space,
+                f"a uint8 image Box (C, H, W) of stacked frames: {type(self).__name__} learns from pixels",
+            )
         self.obs_frame_stack = self._frame_stack()
         self.policy_kwargs = {**self._policy_options(self.recipe), **self.policy_kwargs}
         if (
             self.replay_buffer_class is None
         ):  # ours, with the agent's n-step returns (SB3 sets them up for its own only)
-            self.replay_buffer_class = self.default_buffer_class(vars(self))
+            self.replay_buffer_class = self.default_buffer_class()
             self.replay_buffer_kwargs = {
                 "n_steps": self.n_steps,
                 "gamma": self.gamma,

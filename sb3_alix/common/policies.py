@@ -13,14 +13,14 @@ from typing import Any, ClassVar
 
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_alix.arguments import AT_LEAST_1, CheckedArguments, Where, source
+from sb3_alix.checks import check_kwargs, is_int, require
 from sb3_alix.compiling import allow_recompiles, inductor_options
 from sb3_alix.extractors import ALIXCnn
 
 __all__ = ["ALIXPolicy"]
 
 
-class ALIXPolicy(CheckedArguments, BasePolicy):
+class ALIXPolicy(BasePolicy):
     """Base of our policies; a subclass names its encoder architecture, the networks
     :meth:`set_training_mode` switches and the attributes saved as constructor parameters."""
 
@@ -36,29 +36,54 @@ class ALIXPolicy(CheckedArguments, BasePolicy):
         "optimizer_class",
         "optimizer_kwargs",
     )
-    # encoder arguments the policy sets itself
+    # encoder arguments the policy sets itself (:meth:`fixed_encoder_options`, and features_dim in any case)
     policy_encoder_arguments: ClassVar[tuple[str, ...]] = (
         "features_dim",
         "projection",
         "dual_step_in_backward",
     )
-    argument_ranges = {"features_dim": AT_LEAST_1, "hidden_dim": AT_LEAST_1}
 
     @classmethod
-    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
-        encoder_kwargs = arguments.get("encoder_kwargs") or {}
-        fixed = [key for key in cls.policy_encoder_arguments if key in encoder_kwargs]
-        if fixed:
-            path = f"{prefix}encoder_kwargs.{fixed[0]}"
-            raise ValueError(
-                f"{path} = {encoder_kwargs[fixed[0]]!r}{source(where, path)}: set by the policy "
-                f"(use {prefix}features_dim for the features' size)"
+    def check_shared_options(
+        cls, features_dim: int, hidden_dim: int, encoder_kwargs: dict[str, Any] | None, normalize_images: bool
+    ) -> None:
+        """The checks of the arguments every policy of ours takes (``encoder_kwargs`` by the encoder's
+        :meth:`~sb3_alix.extractors.ALIXCnn.check_options`); before anything is built."""
+        require(is_int(features_dim) and features_dim >= 1, "features_dim", features_dim, "an int >= 1")
+        require(is_int(hidden_dim) and hidden_dim >= 1, "hidden_dim", hidden_dim, "an int >= 1")
+        require(
+            normalize_images is True,
+            "normalize_images",
+            normalize_images,
+            "True (the encoder scales uint8 pixels itself; float observations in [0, 1] are not scaled)",
+        )
+        require(
+            encoder_kwargs is None or isinstance(encoder_kwargs, dict),
+            "encoder_kwargs",
+            encoder_kwargs,
+            "a dict of ALIXCnn arguments, or None",
+        )
+        encoder_kwargs = encoder_kwargs or {}
+        for name in cls.policy_encoder_arguments:
+            require(
+                name not in encoder_kwargs,
+                f"encoder_kwargs.{name}",
+                encoder_kwargs.get(name),
+                "left out: the policy sets it (features_dim is the policy's own argument)",
             )
-        ALIXCnn.check_arguments(encoder_kwargs, where, f"{prefix}encoder_kwargs.")
+        encoder_kwargs = {"arch": cls.default_arch, **encoder_kwargs}
+        fixed = cls.fixed_encoder_options(features_dim)
+        check_kwargs(encoder_kwargs, ALIXCnn, ALIXCnn.check_options, "encoder_kwargs", fixed)
 
-    def encoder_options(self, encoder_kwargs: dict[str, Any], **fixed: Any) -> dict[str, Any]:
+    @classmethod
+    def fixed_encoder_options(cls, features_dim: int) -> dict[str, Any]:
+        """The ``ALIXCnn`` arguments the policy sets itself (its ``policy_encoder_arguments``)."""
+        raise NotImplementedError
+
+    @classmethod
+    def encoder_options(cls, encoder_kwargs: dict[str, Any], features_dim: int) -> dict[str, Any]:
         """``ALIXCnn`` kwargs: the architecture's default, ``encoder_kwargs``, then what the policy fixes."""
-        return {"arch": self.default_arch, **encoder_kwargs, **fixed, "dual_step_in_backward": False}
+        return {"arch": cls.default_arch, **encoder_kwargs, **cls.fixed_encoder_options(features_dim)}
 
     def compile_networks(self) -> None:
         """``torch.compile`` the :attr:`compiled_heads`, every encoder's conv stack

@@ -14,16 +14,17 @@ import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import LinearSchedule
 
-from sb3_alix.arguments import AT_LEAST_1, POSITIVE, UNIT
 from sb3_alix.buffers import (
     FrameStackNStepReplayBuffer,
     PrioritizedFrameStackNStepReplayBuffer,
     ready_to_sample,
 )
+from sb3_alix.checks import is_bool, is_int, is_number, require
 from sb3_alix.common.log_keys import record_updates
 from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target, merge_options
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
@@ -53,10 +54,16 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         exponent annealed linearly from ``per_beta0`` (0.4) to 1 over ``learn``'s budget.
     :param exploration_fraction, exploration_initial_eps, exploration_final_eps: epsilon-greedy schedule
         (over the fraction of ``learn``'s budget), used only when ``noisy=False``.
-    :param options: the agent base's keyword options (:class:`~sb3_alix.common.off_policy.ALIXOffPolicyAlgorithm`):
-        ``regularizer`` (class default ``"alix"``, preset ``"atari"``), ``lix_in_target``, ``precision``,
-        ``channels_last`` (both encoders), ``replay_buffer_class``, ``replay_buffer_kwargs``,
-        ``stats_window_size``, ``tensorboard_log``, ``verbose``, ``seed``, ``device``.
+    :param policy_kwargs: the policy's (:class:`~sb3_alix.dqn_alix.policies.DQNALIXPolicy`).
+    :param regularizer: the encoder's regulariser (``None``: the class's, ``"alix"`` with the ``"atari"``
+        preset; :mod:`sb3_alix.extractors`).
+    :param lix_in_target: encode the TD target's ``next_obs`` with the regulariser active (``True``).
+    :param precision, channels_last: the encoders' fast path (:mod:`sb3_alix.fast_path`).
+    :param compile: ``torch.compile`` the networks, ND and the dual step (:mod:`sb3_alix.compiling`).
+    :param replay_buffer_class: ``None``: the prioritised frame replay (the plain one without
+        ``prioritized_replay``).
+    :param replay_buffer_kwargs: its kwargs beside the agent's.
+    :param stats_window_size, tensorboard_log, verbose, seed, device: SB3's.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy}
@@ -65,17 +72,6 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
     action_space_type: ClassVar[type[spaces.Space]] = spaces.Discrete
     unsaved_attributes = ("q_net", "q_net_target", "encoder", "exploration_schedule")
     saved_optimizers = ("policy.optimizer",)
-    withheld_arguments = frozenset({"tau"})  # the target is copied (target_update_interval), no EMA
-    argument_ranges = {
-        "adam_eps": POSITIVE,
-        "target_update_interval": AT_LEAST_1,
-        "max_grad_norm": POSITIVE,
-        "per_alpha": UNIT,
-        "per_beta0": UNIT,
-        "exploration_fraction": UNIT,
-        "exploration_initial_eps": UNIT,
-        "exploration_final_eps": UNIT,
-    }
 
     def __init__(
         self,
@@ -104,15 +100,79 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.01,
         policy_kwargs: dict[str, Any] | None = None,
+        regularizer: str | None = None,
+        lix_in_target: bool = True,
+        precision: str = "float32",
+        channels_last: bool = False,
+        compile: bool = False,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
         _init_setup_model: bool = True,
-        **options: Any,
     ) -> None:
-        arguments = self.given(locals(), "options")
-        self.check_arguments(arguments)
+        require(is_number(adam_eps) and adam_eps > 0, "adam_eps", adam_eps, "a number > 0")
+        require(
+            is_int(target_update_interval) and target_update_interval >= 1,
+            "target_update_interval",
+            target_update_interval,
+            "an int >= 1",
+        )
+        require(
+            is_number(max_grad_norm) and max_grad_norm > 0, "max_grad_norm", max_grad_norm, "a number > 0"
+        )
+        switches = {
+            "double_q": double_q,
+            "dueling": dueling,
+            "noisy": noisy,
+            "distributional": distributional,
+            "prioritized_replay": prioritized_replay,
+        }
+        for name, flag in switches.items():
+            require(is_bool(flag), name, flag, "a bool (True/False)")
+        fractions = {
+            "per_alpha": per_alpha,
+            "per_beta0": per_beta0,
+            "exploration_fraction": exploration_fraction,
+            "exploration_initial_eps": exploration_initial_eps,
+            "exploration_final_eps": exploration_final_eps,
+        }
+        for name, value in fractions.items():
+            require(is_number(value) and 0 <= value <= 1, name, value, "a number in [0, 1]")
+        self.prioritized_replay = prioritized_replay  # picks the default replay buffer (checked by the base)
         heads = {"dueling": dueling, "noisy": noisy, "distributional": distributional}
         policy_kwargs = merge_options(policy_kwargs, heads, "policy_kwargs")
         policy_kwargs["optimizer_kwargs"] = {"eps": adam_eps, **policy_kwargs.get("optimizer_kwargs", {})}
-        super().__init__(**self.base_arguments({**arguments, "tau": 1.0, "policy_kwargs": policy_kwargs}))
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=1.0,  # the target is copied (target_update_interval), no EMA
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            n_steps=n_steps,
+            obs_frame_stack=obs_frame_stack,
+            policy_kwargs=policy_kwargs,
+            regularizer=regularizer,
+            lix_in_target=lix_in_target,
+            precision=precision,
+            channels_last=channels_last,
+            compile=compile,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+        )
         self.adam_eps = adam_eps
         self.target_update_interval = target_update_interval
         self.max_grad_norm = max_grad_norm
@@ -122,7 +182,7 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
             noisy,
             distributional,
         )
-        self.prioritized_replay, self.per_alpha, self.per_beta0 = prioritized_replay, per_alpha, per_beta0
+        self.per_alpha, self.per_beta0 = per_alpha, per_beta0
         self.exploration_fraction = exploration_fraction
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
@@ -130,9 +190,8 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
-    @classmethod
-    def default_buffer_class(cls, arguments: dict[str, Any]) -> type[FrameStackNStepReplayBuffer]:
-        if arguments.get("prioritized_replay", True):
+    def default_buffer_class(self) -> type[FrameStackNStepReplayBuffer]:
+        if self.prioritized_replay:
             return PrioritizedFrameStackNStepReplayBuffer
         return FrameStackNStepReplayBuffer
 

@@ -19,7 +19,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_alix.arguments import AT_LEAST_0, Bounds, Where, source
+from sb3_alix.checks import is_bool, is_int, is_number, require
 from sb3_alix.common.off_policy import bootstrapped_target
 from sb3_alix.common.policies import ALIXPolicy
 from sb3_alix.extractors import ALIXCnn
@@ -36,8 +36,6 @@ class NoisyLinear(nn.Module):
 
     def __init__(self, in_features: int, out_features: int, sigma0: float = 0.1) -> None:
         super().__init__()
-        if sigma0 < 0:
-            raise ValueError(f"sigma0 must be >= 0, got {sigma0}")
         self.in_features, self.out_features, self.sigma0 = in_features, out_features, sigma0
         bound = 1 / math.sqrt(in_features)
         self.weight_mu = nn.Parameter(th.empty(out_features, in_features).uniform_(-bound, bound))
@@ -177,16 +175,6 @@ class DQNALIXPolicy(ALIXPolicy):
         "v_min",
         "v_max",
     )
-    argument_ranges = {"sigma0": AT_LEAST_0, "n_atoms": Bounds(2)}
-
-    @classmethod
-    def check_combination(cls, arguments: dict[str, Any], where: Where = "", prefix: str = "") -> None:
-        super().check_combination(arguments, where, prefix)
-        if arguments["distributional"] and not arguments["v_min"] < arguments["v_max"]:
-            raise ValueError(
-                f"{prefix}v_min = {arguments['v_min']} and {prefix}v_max = {arguments['v_max']}{source(where, prefix + 'v_min')}: "
-                "need v_min < v_max"
-            )
 
     def __init__(
         self,
@@ -207,13 +195,16 @@ class DQNALIXPolicy(ALIXPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        self.check_arguments(self.given(locals()))
+        self.check_options(
+            features_dim, hidden_dim, dueling, noisy, sigma0, distributional, n_atoms, v_min, v_max,
+            encoder_kwargs, normalize_images,
+        )  # fmt: skip
         encoder_kwargs = dict(encoder_kwargs or {})
         super().__init__(
             observation_space,
             action_space,
             features_extractor_class=ALIXCnn,
-            features_extractor_kwargs=self.encoder_options(encoder_kwargs, features_dim=features_dim),
+            features_extractor_kwargs=self.encoder_options(encoder_kwargs, features_dim),
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
@@ -231,6 +222,34 @@ class DQNALIXPolicy(ALIXPolicy):
         self.optimizer = self.optimizer_class(
             self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
+
+    @classmethod
+    def fixed_encoder_options(cls, features_dim: int) -> dict[str, Any]:
+        return {"features_dim": features_dim, "dual_step_in_backward": False}
+
+    @classmethod
+    def check_options(
+        cls,
+        features_dim: int,
+        hidden_dim: int,
+        dueling: bool,
+        noisy: bool,
+        sigma0: float,
+        distributional: bool,
+        n_atoms: int,
+        v_min: float,
+        v_max: float,
+        encoder_kwargs: dict[str, Any] | None,
+        normalize_images: bool,
+    ) -> None:
+        """The constructor's checks (before anything is built)."""
+        cls.check_shared_options(features_dim, hidden_dim, encoder_kwargs, normalize_images)
+        for name, flag in {"dueling": dueling, "noisy": noisy, "distributional": distributional}.items():
+            require(is_bool(flag), name, flag, "a bool (True/False)")
+        require(is_number(sigma0) and sigma0 >= 0, "sigma0", sigma0, "a number >= 0")
+        require(is_int(n_atoms) and n_atoms >= 2, "n_atoms", n_atoms, "an int >= 2")
+        require(is_number(v_min), "v_min", v_min, "a number")
+        require(is_number(v_max) and v_max > v_min, "v_max", v_max, f"a number > v_min ({v_min})")
 
     def make_q_net(self, adaptive_shift: AdaptiveShift | None = None) -> QNetwork:
         """A Q-network; its encoder shares ``adaptive_shift`` (the online ``S``) when one is given."""
@@ -252,16 +271,6 @@ class DQNALIXPolicy(ALIXPolicy):
         if not self.distributional:
             return output
         return (output.softmax(-1) * self.support).sum(-1)
-
-    def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
-        # the target encoder shares the online S: its entries are the online ones (files saved when
-        # the target kept its own, possibly stale, copy must not overwrite the online S)
-        state = dict(state_dict)
-        for key in state:
-            online = "q_net" + key[len("q_net_target") :]
-            if key.startswith("q_net_target.encoder.adaptive_shift.") and online in state:
-                state[key] = state[online]
-        return super().load_state_dict(state, strict=strict, assign=assign)
 
     def reset_noise(self) -> None:
         """Fresh noise for both networks (a no-op without noisy layers)."""

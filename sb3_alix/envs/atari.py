@@ -34,11 +34,14 @@ from ale_py.env import AtariEnv
 from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
 from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeEnv
 
-from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, UNIT, checks_arguments
+from sb3_alix.checks import is_bool, is_int, is_number, require
 from sb3_alix.envs.registration import ATARI100K_GAMES
 
 ACTION_REPEAT = 4
 """Paper table 7: action repetitions (1 agent step = 4 frames)."""
+
+SCREEN_SIZE = 84  # pixels, grayscale
+FRAME_STACK = 4
 
 MAX_EPISODE_FRAMES = 108_000
 """Paper table 7: max episode frames (27,000 agent steps at action repeat 4)."""
@@ -71,22 +74,11 @@ class Atari100kEnv(AtariEnv):
         self.np_random.bit_generator.state = snapshot["np_random"]
 
 
-@checks_arguments(
-    ranges={
-        "frame_skip": AT_LEAST_1,
-        "screen_size": AT_LEAST_1,
-        "frame_stack": AT_LEAST_1,
-        "noop_max": AT_LEAST_0,
-        "repeat_action_probability": UNIT,
-        "max_episode_frames": AT_LEAST_1,
-    },
-    choices={"render_mode": ("rgb_array", "human")},
-)
 def make_atari100k(
     game: str,
     frame_skip: int = ACTION_REPEAT,
-    screen_size: int = 84,
-    frame_stack: int = 4,
+    screen_size: int = SCREEN_SIZE,
+    frame_stack: int = FRAME_STACK,
     noop_max: int = 30,
     repeat_action_probability: float = 0.0,
     clip_rewards: bool = True,
@@ -95,7 +87,7 @@ def make_atari100k(
     render_mode: str | None = None,
 ) -> gym.Env:
     """One Atari 100k env (module docstring; defaults are paper table 7's). The arguments are checked
-    first, against the ranges above; ``make_atari100k.check_arguments`` checks them without building.
+    first (:func:`check_atari100k_options`, which a front end calls without building).
 
     :param game: ALE ROM name in CamelCase, one of :data:`~sb3_alix.envs.registration.ATARI100K_GAMES`.
     :param repeat_action_probability: sticky actions (0 = off; 0.25 = Machado et al.'s protocol).
@@ -103,8 +95,11 @@ def make_atari100k(
     :param terminal_on_life_loss: a lost life ends the learner's episode (not the game).
     :param max_episode_frames: emulator frames before truncation (108k).
     """
-    if game not in ATARI100K_GAMES:
-        raise ValueError(f"unknown Atari 100k game {game!r}; valid: {list(ATARI100K_GAMES)}")
+    require(game in ATARI100K_GAMES, "game", game, f"one of {', '.join(ATARI100K_GAMES)}")
+    check_atari100k_options(
+        frame_skip, screen_size, frame_stack, noop_max, repeat_action_probability, clip_rewards,
+        terminal_on_life_loss, max_episode_frames, render_mode,
+    )  # fmt: skip
     gym.register_envs(ale_py)
     env = gym.make(  # ALE's v5 env, as Atari100kEnv
         dataclasses.replace(gym.spec(f"ALE/{game}-v5"), entry_point=Atari100kEnv),
@@ -122,3 +117,43 @@ def make_atari100k(
     if clip_rewards:
         env = ClipRewardEnv(env)
     return FrameStackObservation(env, frame_stack, padding_type="reset")
+
+
+def check_atari100k_options(
+    frame_skip: int,
+    screen_size: int,
+    frame_stack: int,
+    noop_max: int,
+    repeat_action_probability: float,
+    clip_rewards: bool,
+    terminal_on_life_loss: bool,
+    max_episode_frames: int,
+    render_mode: str | None,
+) -> None:
+    """:func:`make_atari100k`'s checks (before ALE loads anything)."""
+    counts = {
+        "frame_skip": frame_skip,
+        "screen_size": screen_size,
+        "frame_stack": frame_stack,
+        "max_episode_frames": max_episode_frames,
+    }
+    for name, value in counts.items():
+        require(is_int(value) and value >= 1, name, value, "an int >= 1")
+    require(is_int(noop_max) and noop_max >= 0, "noop_max", noop_max, "an int >= 0")
+    require(
+        is_number(repeat_action_probability) and 0 <= repeat_action_probability <= 1,
+        "repeat_action_probability",
+        repeat_action_probability,
+        "a number in [0, 1]",
+    )
+    for name, flag in {"clip_rewards": clip_rewards, "terminal_on_life_loss": terminal_on_life_loss}.items():
+        require(is_bool(flag), name, flag, "a bool (True/False)")
+    require(
+        render_mode in (None, "rgb_array", "human"),
+        "render_mode",
+        render_mode,
+        "'rgb_array', 'human' or None",
+    )
+
+
+make_atari100k.check_options = check_atari100k_options  # the front ends' check of its kwargs

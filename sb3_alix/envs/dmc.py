@@ -13,16 +13,22 @@ import logging
 import math
 import os
 from collections import deque
-from collections.abc import Iterator, Mapping
-from typing import Any, ClassVar
+from collections.abc import Iterator
+from typing import Any
 
 import dm_env
 import gymnasium as gym
 import numpy as np
 from absl import logging as absl_logging
 
-from sb3_alix.arguments import AT_LEAST_1, POSITIVE, Bounds, CheckedArguments
-from sb3_alix.envs.registration import REACH_DUPLO, SelfTruncatingMixin
+from sb3_alix.checks import is_bool, is_int, is_number, require
+from sb3_alix.envs.registration import (
+    DMC_ACTION_REPEAT,
+    DMC_FRAME_STACK,
+    DMC_IMAGE_SIZE,
+    REACH_DUPLO,
+    SelfTruncatingMixin,
+)
 from sb3_alix.envs.snapshots import readable
 
 # What to do when MuJoCo's renderer fails, per MUJOCO_GL value (others: GL_FIX_DEFAULT).
@@ -118,7 +124,7 @@ def _release_gl_contexts(error: BaseException) -> None:
             context._render_executor.terminate()
 
 
-class DMCPixelEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
+class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     """A dm_control task observed through stacked RGB frames.
 
     * observation: ``Box(0, 255, (3 * frame_stack, image_size, image_size), uint8)``, channel-first,
@@ -152,29 +158,22 @@ class DMCPixelEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.
     """
 
     metadata = {"render_modes": ["rgb_array"]}
-    argument_ranges: ClassVar[Mapping[str, Bounds]] = {
-        "image_size": AT_LEAST_1,
-        "action_repeat": AT_LEAST_1,
-        "frame_stack": AT_LEAST_1,
-        "time_limit": POSITIVE,
-    }
-    argument_choices: ClassVar[Mapping[str, tuple[str, ...]]] = {
-        "render_mode": tuple(metadata["render_modes"])
-    }
 
     def __init__(
         self,
         domain: str,
         task: str,
-        image_size: int = 84,
-        action_repeat: int = 2,
-        frame_stack: int = 3,
+        image_size: int = DMC_IMAGE_SIZE,
+        action_repeat: int = DMC_ACTION_REPEAT,
+        frame_stack: int = DMC_FRAME_STACK,
         camera_id: int | str | None = None,
         fast_render: bool = False,
         time_limit: float | None = None,
         render_mode: str | None = "rgb_array",
     ) -> None:
-        self.check_arguments(self.given(locals()))
+        self.check_options(
+            image_size, action_repeat, frame_stack, camera_id, fast_render, time_limit, render_mode
+        )
         if (domain, task) == REACH_DUPLO:
             time_limit = REACH_DUPLO_TIME_LIMIT if time_limit is None else time_limit
             self._env = _load_reach_duplo(time_limit)
@@ -213,6 +212,40 @@ class DMCPixelEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.
         self._frames: deque[np.ndarray] = deque(maxlen=frame_stack)
         self._needs_reset = True
         self._closed = False
+
+    @classmethod
+    def check_options(
+        cls,
+        image_size: int,
+        action_repeat: int,
+        frame_stack: int,
+        camera_id: int | str | None,
+        fast_render: bool,
+        time_limit: float | None,
+        render_mode: str | None,
+    ) -> None:
+        """The constructor's checks (before dm_control loads anything)."""
+        for name, value in {
+            "image_size": image_size,
+            "action_repeat": action_repeat,
+            "frame_stack": frame_stack,
+        }.items():
+            require(is_int(value) and value >= 1, name, value, "an int >= 1")
+        require(
+            camera_id is None or is_int(camera_id) or isinstance(camera_id, str),
+            "camera_id",
+            camera_id,
+            "a camera index or name, or None",
+        )
+        require(is_bool(fast_render), "fast_render", fast_render, "a bool (True/False)")
+        require(
+            time_limit is None or (is_number(time_limit) and time_limit > 0),
+            "time_limit",
+            time_limit,
+            "a number > 0 (seconds), or None",
+        )
+        modes = cls.metadata["render_modes"]
+        require(render_mode in (None, *modes), "render_mode", render_mode, f"one of {modes} or None")
 
     @property
     def dm_env(self) -> dm_env.Environment:

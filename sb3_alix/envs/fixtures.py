@@ -8,13 +8,12 @@ The observation conventions are those of :class:`sb3_alix.envs.dmc.DMCPixelEnv`.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from sb3_alix.arguments import AT_LEAST_1, Bounds, CheckedArguments
+from sb3_alix.checks import is_bool, is_int, require
 from sb3_alix.envs.registration import SelfTruncatingMixin
 
 # Discrete actions: stay, up (+y), down (-y), left (-x), right (+x).
@@ -33,7 +32,12 @@ env kwargs: ``reset(seed=s)`` for ``s`` in 0-199, the action space seeded 0 once
 random actions, ``scripted``: :meth:`PixelReachEnv.scripted_action`."""
 
 
-class PixelReachEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
+IMAGE_SIZE = 32  # pixels: the smallest image an encoder of this package takes, doubled
+FRAME_STACK = 3
+EPISODE_LENGTH = 50  # steps; the scores' range is [0, EPISODE_LENGTH] (sb3_alix.evaluation.score_ranges)
+
+
+class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     """Reach a random goal from pixels (ids ``pixel-reach`` and ``pixel-reach-discrete``).
 
     * observation: ``Box(0, 255, (C * frame_stack, image_size, image_size), uint8)``, channel-first,
@@ -64,31 +68,47 @@ class PixelReachEnv(CheckedArguments, SelfTruncatingMixin, gym.Env[np.ndarray, n
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
-    argument_ranges: ClassVar[Mapping[str, Bounds]] = {
-        "image_size": Bounds(8),
-        "frame_stack": AT_LEAST_1,
-        "episode_length": AT_LEAST_1,
-    }
-    argument_choices: ClassVar[Mapping[str, tuple[str, ...]]] = {
-        "render_mode": tuple(metadata["render_modes"])
-    }
     speed = 0.15
     agent_radius = 0.15
     goal_radius = 0.2
     start_range = 0.8
     reward_scale = 2.0
 
+    @classmethod
+    def check_options(
+        cls,
+        discrete: bool,
+        image_size: int,
+        frame_stack: int,
+        episode_length: int,
+        grayscale: bool,
+        random_goal: bool,
+        render_mode: str | None,
+    ) -> None:
+        """The constructor's checks (before anything is built)."""
+        for name, flag in {"discrete": discrete, "grayscale": grayscale, "random_goal": random_goal}.items():
+            require(is_bool(flag), name, flag, "a bool (True/False)")
+        require(is_int(image_size) and image_size >= 8, "image_size", image_size, "an int >= 8")
+        require(is_int(frame_stack) and frame_stack >= 1, "frame_stack", frame_stack, "an int >= 1")
+        require(
+            is_int(episode_length) and episode_length >= 1, "episode_length", episode_length, "an int >= 1"
+        )
+        modes = cls.metadata["render_modes"]
+        require(render_mode in (None, *modes), "render_mode", render_mode, f"one of {modes} or None")
+
     def __init__(
         self,
         discrete: bool = False,
-        image_size: int = 32,
-        frame_stack: int = 3,
-        episode_length: int = 50,
+        image_size: int = IMAGE_SIZE,
+        frame_stack: int = FRAME_STACK,
+        episode_length: int = EPISODE_LENGTH,
         grayscale: bool = False,
         random_goal: bool = True,
         render_mode: str | None = "rgb_array",
     ) -> None:
-        self.check_arguments(self.given(locals()))
+        self.check_options(
+            discrete, image_size, frame_stack, episode_length, grayscale, random_goal, render_mode
+        )
         self.discrete, self.grayscale, self.random_goal = discrete, grayscale, random_goal
         self.image_size, self.frame_stack, self.episode_length = image_size, frame_stack, episode_length
         self.max_episode_steps = episode_length

@@ -76,6 +76,10 @@ DMC_SUITE_TASKS: tuple[tuple[str, str], ...] = (
 
 # The manipulation task of the paper, built from dm_control.manipulation's reach_duplo_vision.
 REACH_DUPLO = ("manipulation", "reach_duplo")
+# DMCPixelEnv's defaults, DrQ-v2's conventions (here: its module imports dm_control)
+DMC_IMAGE_SIZE = 84
+DMC_ACTION_REPEAT = 2  # agent step = 2 control steps (frames)
+DMC_FRAME_STACK = 3
 
 
 def dmc_env_id(domain: str, task: str) -> str:
@@ -183,19 +187,21 @@ def frame_shape(env_id: str, env_kwargs: dict | None = None) -> tuple[int, int, 
 
 def _frames_of(env_id: str, env_kwargs: dict) -> tuple[int, int, int, int] | None:
     """``(frame_stack, channels, H, W)`` of an sb3_alix id's observations."""
-    import inspect
-
-    from gymnasium.envs.registration import load_env_creator
-
-    if env_id not in _DMC_KWARGS and env_id not in _FIXTURE_KWARGS and env_id not in _ATARI_KWARGS:
-        return None
-    creator = load_env_creator(gym.spec(env_id).entry_point)
-    function = creator.__init__ if isinstance(creator, type) else creator
-    kw = {n: p.default for n, p in inspect.signature(function).parameters.items()} | env_kwargs
     if env_id in _ATARI_KWARGS:  # grayscale frames
-        return (kw["frame_stack"], 1, kw["screen_size"], kw["screen_size"])
-    channels = 1 if env_id in _FIXTURE_KWARGS and kw["grayscale"] else 3
-    return (kw["frame_stack"], channels, kw["image_size"], kw["image_size"])
+        from sb3_alix.envs.atari import FRAME_STACK, SCREEN_SIZE
+
+        size = env_kwargs.get("screen_size", SCREEN_SIZE)
+        return (env_kwargs.get("frame_stack", FRAME_STACK), 1, size, size)
+    if env_id in _FIXTURE_KWARGS:
+        from sb3_alix.envs import fixtures
+
+        size = env_kwargs.get("image_size", fixtures.IMAGE_SIZE)
+        channels = 1 if env_kwargs.get("grayscale", False) else 3
+        return (env_kwargs.get("frame_stack", fixtures.FRAME_STACK), channels, size, size)
+    if env_id in _DMC_KWARGS:
+        size = env_kwargs.get("image_size", DMC_IMAGE_SIZE)
+        return (env_kwargs.get("frame_stack", DMC_FRAME_STACK), 3, size, size)
+    return None
 
 
 def register_envs() -> None:

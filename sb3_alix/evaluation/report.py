@@ -34,8 +34,8 @@ import numpy as np
 from rliable import plot_utils
 
 from sb3_alix.algorithms import check_algo
-from sb3_alix.arguments import AT_LEAST_1, POSITIVE, check_value
-from sb3_alix.commands import SEED_BOUNDS, check_options, option, parse_options, parser_for, run_command
+from sb3_alix.checks import MAX_SEED, is_int, require
+from sb3_alix.commands import check_options, option, parse_options, parser_for, run_command
 from sb3_alix.envs.registration import PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS, check_env_id
 from sb3_alix.evaluation import aggregates, score_ranges
 from sb3_alix.evaluation.suites import SUITES, Suite, Table, format_frames, suite_of
@@ -91,11 +91,11 @@ class ReportOptions:
     )
     action_repeat: int | None = option(
         None,
-        bounds=AT_LEAST_1,
+        at_least=1,
         help="frames per agent step for every env; None: each env's own (its suite reads it)",
     )
-    reps: int = option(2000, bounds=AT_LEAST_1, help="bootstrap resamples")
-    seed: int = option(0, bounds=SEED_BOUNDS, help="seed of every bootstrap CI")
+    reps: int = option(2000, at_least=1, help="bootstrap resamples")
+    seed: int = option(0, at_least=0, at_most=MAX_SEED, help="seed of every bootstrap CI")
 
     def __post_init__(self) -> None:
         check_options(ReportOptions, vars(self))  # a command line's were checked when parsed; Python's here
@@ -114,7 +114,7 @@ class ReportOptions:
                 "--checkpoints",
                 self.checkpoints,
                 "frame counts",
-                lambda f: check_value("frames", f, int, POSITIVE),
+                lambda f: require(is_int(f) and f > 0, "frames", f, "an int > 0"),
             )
 
     def action_repeat_of(self, suite: Suite) -> int:

@@ -21,16 +21,14 @@ One report covers one kind of score: Atari games are not mixed with DMC tasks or
 
 from __future__ import annotations
 
-import inspect
-
 import numpy as np
 
-from sb3_alix.envs.fixtures import PixelReachEnv
+from sb3_alix.envs.fixtures import EPISODE_LENGTH
 from sb3_alix.envs.registration import ATARI100K_TASKS, DMC_TASKS, FIXTURE_TASKS
 from sb3_alix.evaluation.atari_scores import human_normalized
 
 DMC_MAX_RETURN = 1000.0
-FIXTURE_EPISODE_LENGTH: int = inspect.signature(PixelReachEnv).parameters["episode_length"].default
+FIXTURE_EPISODE_LENGTH = EPISODE_LENGTH
 
 
 def is_fixture(env: str) -> bool:

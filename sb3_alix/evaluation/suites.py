@@ -8,7 +8,6 @@ them. The normalised score of each is :mod:`sb3_alix.evaluation.score_ranges`'.
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -18,6 +17,7 @@ from sb3_alix.envs import fixtures
 from sb3_alix.envs.atari import ACTION_REPEAT as ATARI_ACTION_REPEAT
 from sb3_alix.envs.registration import (
     ATARI100K_TASKS,
+    DMC_ACTION_REPEAT,
     DMC_TASKS,
     EASY_TASKS,
     FIXTURE_TASKS,
@@ -104,17 +104,6 @@ class Suite:
     stage_note: Callable[[Sequence[str], bool, int], str] = lambda envs, custom, stage: ""
 
 
-def _default(function: Callable, name: str) -> int:
-    return inspect.signature(function).parameters[name].default
-
-
-def _dmc_action_repeat() -> int:
-    """``DMCPixelEnv``'s default; its module imports dm_control, so only a report with DMC envs loads it."""
-    from sb3_alix.envs.dmc import DMCPixelEnv
-
-    return _default(DMCPixelEnv, "action_repeat")
-
-
 def _dmc_block(env: str, custom: bool) -> str:
     if custom:
         return "custom tasks"
@@ -153,7 +142,7 @@ DMC = Suite(
     name="DMC",
     title="DMC evaluation report",
     envs=tuple(DMC_TASKS),
-    action_repeat=_dmc_action_repeat,
+    action_repeat=lambda: DMC_ACTION_REPEAT,
     block=_dmc_block,
     checkpoints=_dmc_checkpoints,
     tables=(Table(tuple(_paper_dmc(algo) for algo in ALGORITHMS)),),

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from pprint import pprint
 from typing import Any
@@ -22,44 +22,45 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_alix import layout
+from sb3_alix.checks import BadArgument
 from sb3_alix.runs.checkpoints import ResumableCheckpointCallback, restore_checkpoint
 from sb3_alix.runs.interrupts import Interrupts
-from sb3_alix.runs.options import RunPlan, TrainOptions, prepare, total_steps
+from sb3_alix.runs.options import TrainOptions, prepare, total_steps
 from sb3_alix.runs.validation import check_hyperparameters
 from sb3_alix.runs.zoo import manager_arguments
 
 
 @dataclass
 class TrainRun:
-    """What a training run is beside rl-zoo3's arguments; its manager and model once built."""
+    """What a training run is beside rl-zoo3's arguments."""
 
     options: TrainOptions
     argv: list[str]  # the command line recorded for --resume (train_args.json)
     resume_from: Path | None = None  # a checkpoint folder (checked), whose run folder is reused
+    force: bool = False  # --force: a finished run is trained again from its checkpoint
     interrupts: Interrupts | None = None
-    check_only: bool = False  # stop once the run is checked (:class:`RunChecked`)
-    reached_manager: bool = False  # rl-zoo3 read the arguments and built our manager
-    manager: ResumableExperimentManager | None = field(default=None, repr=False)
-    model: BaseAlgorithm | None = field(default=None, repr=False)
-
-
-class RunChecked(Exception):  # noqa: N818 (not an error)
-    """Raised by a ``check_only`` run's manager once the run is checked, before anything is built."""
-
-    def __init__(self, plan: RunPlan) -> None:
-        super().__init__("checked")
-        self.plan = plan
 
 
 class ResumableExperimentManager(ExperimentManager):
     """rl-zoo3's ExperimentManager for the run ``run``; the rest of the arguments are rl-zoo3's call."""
 
     def __init__(self, run: TrainRun, *args: Any, **kwargs: Any) -> None:
-        run.reached_manager = True
         arguments = manager_arguments(args, kwargs)
         self.plan = plan = prepare(arguments["args"], run.options)
-        if run.check_only:
-            raise RunChecked(plan)
+        if run.resume_from is not None:
+            final = layout.final_model(layout.run_folder_of(run.resume_from), plan.args.env)
+            if final.is_file() and not run.force:
+                raise BadArgument(
+                    "--resume",
+                    str(layout.run_folder_of(run.resume_from)),
+                    f"an unfinished run (its final model {final} exists); --force trains it again from its "
+                    "newest checkpoint and rewrites the final model",
+                )
+        if run.options.demo:
+            print(
+                f"Demo run (reduced scale, not the paper's budget): {plan.demo}, evaluation every "
+                f"{plan.args.eval_freq} steps over {plan.args.eval_episodes} episodes"
+            )
         arguments.update(
             tensorboard_log="",  # this run's own folder, set in learn()
             hyperparams=None,  # the plan's, see read_hyperparameters()
@@ -69,7 +70,7 @@ class ResumableExperimentManager(ExperimentManager):
         )
         super().__init__(**arguments)
         self.uuid_str = arguments["uuid_str"]  # rl-zoo3 puts it in its run folder name only
-        self.run, run.manager = run, self
+        self.run = run
         self.resume_from = run.resume_from
         if self.resume_from is not None:
             folder = layout.run_folder_of(self.resume_from)
@@ -104,8 +105,15 @@ class ResumableExperimentManager(ExperimentManager):
         hyperparams = dict(self.plan.hyperparams)
         if self.storage and self.study_name and self.trial_id:
             print("Loading from Optuna study...")
-            hyperparams.update(self.load_trial(self.storage, self.study_name, self.trial_id))
-            hyperparams = check_hyperparameters(self.plan.algo_cls, hyperparams, total_steps(self.plan.args))
+            trial = self.load_trial(self.storage, self.study_name, self.trial_id)
+            sources = {key: "from the Optuna trial" for key in trial}
+            hyperparams, _ = check_hyperparameters(
+                self.plan.algo_cls,
+                {**hyperparams, **trial},
+                sources,
+                total_steps(self.plan.args),
+                self.device,
+            )
         saved_hyperparams = OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
         pprint(saved_hyperparams)
         return hyperparams, saved_hyperparams
@@ -189,10 +197,46 @@ class ResumableExperimentManager(ExperimentManager):
         finally:
             model.env.close()
             model.logger.close()
-        self.run.model = model
 
     def save_trained_model(self, model: BaseAlgorithm) -> None:
         super().save_trained_model(model)
         interrupts = self.run.interrupts
         if interrupts is not None and interrupts.pending is not None:
             print("the signal came after the last step: the run is complete and its final model is saved")
+        self.print_summary()
+
+    def print_summary(self) -> None:
+        """Where the run's files are; only what it wrote (no evaluations.npz without evaluations, alix/S
+        only for an algorithm that logs it)."""
+        run = Path(self.save_path)
+        files = [
+            f"{path.relative_to(run)}"
+            for path in (layout.final_model(run, self.env_name), Path(self.params_path, "config.yml"))
+            if path.is_file()
+        ]
+        files += [layout.EVALUATIONS] if (run / layout.EVALUATIONS).is_file() else []
+        print("\n" + "=" * 72)
+        print(f"Run folder:      {run}  ({', '.join(files)})")
+        tb = self.tensorboard_dir
+        if tb is not None:
+            print(f"TensorBoard:     {tb}  ->  tensorboard --logdir {tb.parent}")
+            logged = _logged(tb)
+            if logged:
+                print(f"Logged: {', '.join(logged)}.")
+        print("=" * 72)
+
+
+# what the summary says about the scalars a run logged, in this order
+TAG_NOTES = {
+    "alix/S": "alix/S (shift radius, px)",
+    "alix/nd": "alix/nd (ND of the final feature gradient)",
+    "train/": "train/*",
+    "eval/": "eval/*",
+}
+
+
+def _logged(tensorboard_dir: Path) -> list[str]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags = EventAccumulator(str(tensorboard_dir), size_guidance={"scalars": 1}).Reload().Tags()["scalars"]
+    return [note for prefix, note in TAG_NOTES.items() if any(tag.startswith(prefix) for tag in tags)]

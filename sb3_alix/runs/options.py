@@ -20,7 +20,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_alix import layout
 from sb3_alix.algorithms import check_algo
-from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1
+from sb3_alix.checks import BadArgument, require
 from sb3_alix.commands import option
 from sb3_alix.envs.atari import EVAL_KWARGS
 from sb3_alix.envs.registration import ATARI100K_TASKS, DMC_TASKS, check_env_id
@@ -60,9 +60,9 @@ class TrainOptions:
     demo: bool = option(False, help="reduced-scale run (minutes on a CPU)")
     no_progress: bool = option(False, help="no progress bar")
     checkpoint_freq: int = option(
-        100_000, bounds=AT_LEAST_0, metavar="N", help="resumable checkpoint every N agent steps (0: none)"
+        100_000, at_least=0, metavar="N", help="resumable checkpoint every N agent steps (0: none)"
     )
-    keep_checkpoints: int = option(2, bounds=AT_LEAST_1, metavar="K", help="keep the newest K checkpoints")
+    keep_checkpoints: int = option(2, at_least=1, metavar="K", help="keep the newest K checkpoints")
     resume: str | None = option(
         None,
         metavar="PATH",
@@ -114,6 +114,13 @@ class RunPlan:
 def prepare(args: argparse.Namespace, options: TrainOptions) -> RunPlan:
     """Check the run described by rl-zoo3's ``args`` and our ``options`` (no env or model is built)."""
     check_zoo_options(args)
+    if args.trained_agent:
+        require(
+            args.trained_agent.endswith(".zip") and Path(args.trained_agent).is_file(),
+            "-i",
+            args.trained_agent,
+            "an existing .zip file of a trained agent",
+        )
     algo_cls = check_algo(args.algo)
     check_env_id(args.env)
     check_action_space(algo_cls, args.env)
@@ -124,14 +131,13 @@ def prepare(args: argparse.Namespace, options: TrainOptions) -> RunPlan:
     demo = dict(DEMO_OVERRIDES) if options.demo else {}
     sources = {key: f"from {config_file}" for key in config}
     sources |= {key: "from --demo" for key in demo} | {key: "from -params" for key in overrides}
-    hyperparams = check_hyperparameters(
-        algo_cls, {**config, **demo, **overrides}, total_steps=total_steps(args), sources=sources
+    hyperparams, unbuilt = check_hyperparameters(
+        algo_cls, {**config, **demo, **overrides}, sources, total_steps(args), args.device
     )
     env_kwargs, eval_env_kwargs = env_kwargs_of(args, options, hyperparams.get("env_kwargs") or {}, sources)
-    where = (
-        f" ({sources['buffer_size']})" if "buffer_size" in sources else f" ({algo_cls.__name__}'s default)"
-    )
-    check_replay_memory(algo_cls, hyperparams, args.env, env_kwargs, where)
+    if "replay_buffer_class" not in hyperparams:
+        where = sources.get("buffer_size", f"{algo_cls.__name__}'s default")
+        check_replay_memory(unbuilt.buffer_size, args.env, env_kwargs, where)
     hyperparams.pop("env_kwargs", None)
     if env_kwargs:
         hyperparams["env_kwargs"] = env_kwargs  # rl-zoo3 records it in config.yml
@@ -183,9 +189,9 @@ def env_kwargs_of(
     frame skip, image size, ...), then the suite's evaluation protocol (Atari: whole games, raw scores),
     then ``--eval-env-kwargs``."""
     demo = DEMO_DMC_ENV_KWARGS if options.demo and args.env in DMC_TASKS else {}
-    check_env_kwargs(args.env, config_kwargs, f" ({sources.get('env_kwargs', 'from the config')})")
-    check_env_kwargs(args.env, args.env_kwargs or {}, " (from --env-kwargs)")
-    check_env_kwargs(args.env, args.eval_env_kwargs or {}, " (from --eval-env-kwargs)", "eval_env_kwargs")
+    check_env_kwargs(args.env, config_kwargs, sources.get("env_kwargs", "from the config"))
+    check_env_kwargs(args.env, args.env_kwargs or {}, "from --env-kwargs")
+    check_env_kwargs(args.env, args.eval_env_kwargs or {}, "from --eval-env-kwargs", "eval_env_kwargs")
     env_kwargs = {**config_kwargs, **demo, **(args.env_kwargs or {})}
     protocol = EVAL_KWARGS if args.env in ATARI100K_TASKS else {}
     return env_kwargs, {**env_kwargs, **protocol, **(args.eval_env_kwargs or {})}
@@ -201,13 +207,25 @@ def check_device(device: str) -> None:
     try:
         parsed = th.device(device)
     except RuntimeError:
-        raise ValueError(
-            f"--device {device!r}: not a torch device; allowed: auto, cpu, cuda, cuda:N"
-        ) from None
+        raise BadArgument("--device", device, "auto, cpu, cuda or cuda:N") from None
     if parsed.type == "cuda":
-        if not th.cuda.is_available():
-            raise ValueError(f"--device {device!r}: CUDA is not available here (torch {th.__version__})")
-        if parsed.index is not None and parsed.index >= th.cuda.device_count():
-            raise ValueError(f"--device {device!r}: only {th.cuda.device_count()} CUDA device(s) here")
-    elif parsed.type != "cpu" and not getattr(th, parsed.type).is_available():
-        raise ValueError(f"--device {device!r}: {parsed.type} is not available here")
+        require(
+            th.cuda.is_available(),
+            "--device",
+            device,
+            f"auto or cpu: CUDA is not available here (torch {th.__version__})",
+        )
+        count = th.cuda.device_count()
+        require(
+            parsed.index is None or parsed.index < count,
+            "--device",
+            device,
+            f"cuda:0 to cuda:{count - 1} here",
+        )
+    elif parsed.type != "cpu":
+        require(
+            getattr(th, parsed.type).is_available(),
+            "--device",
+            device,
+            f"auto or cpu: {parsed.type} is not available here",
+        )

@@ -42,8 +42,8 @@ import numpy as np
 
 from sb3_alix import layout
 from sb3_alix.algorithms import check_algo
-from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, POSITIVE
-from sb3_alix.commands import SEED_BOUNDS, check_options, option, parse_options, parser_for, run_command
+from sb3_alix.checks import MAX_SEED
+from sb3_alix.commands import check_options, option, parse_options, parser_for, run_command
 from sb3_alix.envs import check_env_id
 from sb3_alix.layout import MARKER
 from sb3_alix.runs.checkpoints import find_checkpoint
@@ -203,17 +203,17 @@ class SweepOptions:
 
     algos: tuple[str, ...] = option(help="algorithm keys, e.g. td3_alix drqv2", metavar="ALGO")
     envs: tuple[str, ...] = option(help="env ids, e.g. dmc-cheetah-run pixel-reach", metavar="ENV")
-    seeds: tuple[int, ...] = option(help="seeds of every (algo, env)", bounds=SEED_BOUNDS, metavar="SEED")
+    seeds: tuple[int, ...] = option(
+        help="seeds of every (algo, env)", at_least=0, at_most=MAX_SEED, metavar="SEED"
+    )
     out: Path = option(help="sweep folder (on storage every node sees)")
     address: str | None = option(
         None, help="Ray cluster address (auto, HOST:PORT, ray://HEAD:10001); None: a local Ray runtime"
     )
-    num_cpus: int | None = option(None, help="CPUs of the local Ray runtime; None: all", bounds=AT_LEAST_1)
-    cpus_per_run: float = option(1.0, help="CPUs Ray holds for each run", bounds=POSITIVE)
-    gpus_per_run: float = option(
-        0.0, help="GPUs Ray holds for each run (0.25: four share one)", bounds=AT_LEAST_0
-    )
-    max_retries: int = option(2, help="extra attempts for a failed run", bounds=AT_LEAST_0)
+    num_cpus: int | None = option(None, help="CPUs of the local Ray runtime; None: all", at_least=1)
+    cpus_per_run: float = option(1.0, help="CPUs Ray holds for each run", above=0)
+    gpus_per_run: float = option(0.0, help="GPUs Ray holds for each run (0.25: four share one)", at_least=0)
+    max_retries: int = option(2, help="extra attempts for a failed run", at_least=0)
     train_script: Path | None = option(
         None, help=f"a script run instead of python -m {TRAIN_MODULE} (tests); None: that module"
     )

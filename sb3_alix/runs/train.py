@@ -9,7 +9,8 @@ Optuna search; every ``python -m rl_zoo3.train`` option works) with our algorith
 We add the options of :class:`~sb3_alix.runs.options.TrainOptions` (checkpoints, ``--resume``, ``--demo``,
 ``--no-progress``) and our defaults of some of rl-zoo3's (the paper's evaluation protocol, the package's
 configs, TensorBoard under the log folder, the progress bar; ``--help`` lists them). Every argument and
-hyperparameter is checked first, before anything is built; an error is one line and exit status 2.
+hyperparameter is checked before anything is built (our manager's preparation, in the one pass through
+rl-zoo3's ``train()``); an error is one line and exit status 2.
 
 Checkpoints (docs/checkpoints.md): every ``--checkpoint-freq`` agent steps the run writes a resumable
 checkpoint to ``<run folder>/checkpoints`` (the newest ``--keep-checkpoints`` are kept); ``--resume <run
@@ -25,23 +26,22 @@ idle 2-core CPU.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import importlib.util
-import io
 import os
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
 from sb3_alix import layout
 from sb3_alix.commands import parse_options, parser_for, run_command
 from sb3_alix.fast_path import retain_freed_memory
 from sb3_alix.runs.checkpoints import find_checkpoint
-from sb3_alix.runs.experiment import ResumableExperimentManager, RunChecked, TrainRun
+from sb3_alix.runs.experiment import ResumableExperimentManager, TrainRun
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
-from sb3_alix.runs.options import DEFAULTS_HELP, RESUME_OPTIONS, RunPlan, TrainOptions
-from sb3_alix.runs.zoo import run_zoo_command, zoo_help
+from sb3_alix.runs.options import DEFAULTS_HELP, RESUME_OPTIONS, RunPlan, TrainOptions, prepare
+from sb3_alix.runs.zoo import parse_train_arguments, run_zoo_command, zoo_help
 
 COMMAND = "python -m sb3_alix.runs.train"
 PROG = "train.py"
@@ -58,36 +58,6 @@ def _split(argv: list[str]) -> tuple[TrainOptions, list[str]]:
     """Our options, and rl-zoo3's arguments after our defaults of them."""
     options, rest = parse_options(TrainOptions, argv, PARSER, known=True)
     return options, [*options.zoo_defaults(), *rest]
-
-
-def _checked(run: TrainRun, zoo_argv: list[str]) -> RunPlan:
-    """The plan of the run: rl-zoo3's ``train`` on ``zoo_argv`` up to our manager, which checks the run and
-    stops (nothing is built; rl-zoo3's output is dropped, its parser's error becomes one line)."""
-    if "--track" in zoo_argv and importlib.util.find_spec("wandb") is None:
-        raise ValueError("--track needs Weights & Biases: pip install wandb")
-    check = TrainRun(run.options, run.argv, run.resume_from, check_only=True)
-    errors = io.StringIO()
-    try:
-        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(errors):
-            run_zoo_command(
-                "train",
-                [a for a in zoo_argv if a != "--track"],  # no W&B run for a check
-                PROG,
-                functools.partial(ResumableExperimentManager, check),
-            )
-    except RunChecked as checked:
-        return checked.plan
-    except SystemExit:  # rl-zoo3's parser: usage, then "train.py: error: ..."
-        lines = errors.getvalue().strip().splitlines() or ["rl-zoo3 refused the arguments"]
-        raise ValueError(lines[-1].split(": error: ", 1)[-1]) from None
-    except Exception as error:
-        if isinstance(error, ValueError) or check.reached_manager:
-            raise
-        # before our manager: rl-zoo3 reading the arguments
-        raise ValueError(
-            _unreadable_pair(zoo_argv) or f"rl-zoo3 refused the arguments: {type(error).__name__}: {error}"
-        ) from None
-    raise RuntimeError("rl-zoo3's train returned without building the experiment manager")
 
 
 PAIR_OPTIONS = ("-params", "--hyperparams", "--env-kwargs", "--eval-env-kwargs")
@@ -118,13 +88,9 @@ def _unreadable_pair(zoo_argv: list[str]) -> str | None:
     return None
 
 
-def resolve(argv: list[str]) -> tuple[TrainRun, list[str], RunPlan]:
-    """The run of ``argv`` (for ``--resume PATH``: the run's original arguments, from its
-    ``train_args.json``), rl-zoo3's arguments for it, and its checked plan."""
-    options, zoo_argv = _split(argv)
-    if options.resume is None:
-        run = TrainRun(options, [a for a in argv if a != "--no-progress"])
-        return run, zoo_argv, _checked(run, zoo_argv)
+def resumed(options: TrainOptions, argv: list[str]) -> tuple[TrainRun, list[str]]:
+    """The run ``--resume PATH`` continues, with its original arguments (its ``train_args.json``), and
+    rl-zoo3's arguments for it; runs in the folder the run started in."""
     extra = [a for a in argv if a.startswith("-") and a.split("=")[0] not in ("--resume", *RESUME_OPTIONS)]
     if extra:
         raise ValueError(f"--resume continues a run with its own arguments; drop {' '.join(extra)}")
@@ -132,14 +98,6 @@ def resolve(argv: list[str]) -> tuple[TrainRun, list[str], RunPlan]:
     folder = layout.run_folder_of(checkpoint)
     record = layout.read_train_args(folder)
     original, zoo_argv = _split(record["argv"] + (["--no-progress"] if options.no_progress else []))
-    run = TrainRun(original, record["argv"], checkpoint)
-    plan = _checked(run, zoo_argv)
-    final = layout.final_model(folder, plan.args.env)
-    if final.is_file() and not options.force:
-        raise ValueError(
-            f"--resume {options.resume}: the run is finished (its final model {final} exists); "
-            "pass --force to train it again from its newest checkpoint"
-        )
     if Path(record["cwd"]).resolve() != Path.cwd().resolve():
         if not Path(record["cwd"]).is_dir():
             raise ValueError(
@@ -147,55 +105,22 @@ def resolve(argv: list[str]) -> tuple[TrainRun, list[str], RunPlan]:
             )
         print(f"Resuming in {record['cwd']}, where the run started (its paths are relative to it)")
         os.chdir(record["cwd"])
-    return run, zoo_argv, plan
+    return TrainRun(original, record["argv"], checkpoint, force=options.force), zoo_argv
 
 
 def plan_of(argv: list[str]) -> RunPlan:
-    """The checked plan of the training command line ``argv``, building nothing (one ``ValueError`` line);
-    the sweep checks every run's command line with it before it starts one."""
-    return resolve(argv)[2]
+    """The checked plan of the training command line ``argv`` of a new run, building nothing: rl-zoo3's
+    parser alone (:func:`~sb3_alix.runs.zoo.parse_train_arguments`), then our manager's preparation;
+    one ``ValueError`` line. The sweep checks every run's command line with it before it starts one."""
+    options, zoo_argv = _split(argv)
+    if options.resume is not None:
+        raise ValueError("--resume: a resumed run is checked as it starts, not planned")
+    return prepare(parse_train_arguments(zoo_argv, PROG), options)
 
 
 def help_text(command: str) -> str:
     defaults = textwrap.fill(DEFAULTS_HELP, 79, break_on_hyphens=False)
     return f"{PARSER.format_help()}\n{defaults}\n\nrl-zoo3's train options (its own help):\n\n{zoo_help('train', command)}"
-
-
-def print_summary(manager: ResumableExperimentManager) -> None:
-    """Where the run's files are; only what it wrote (no evaluations.npz without evaluations, alix/S
-    only for an algorithm that logs it)."""
-    run = Path(manager.save_path)
-    files = [
-        f"{path.relative_to(run)}"
-        for path in (layout.final_model(run, manager.env_name), Path(manager.params_path, "config.yml"))
-        if path.is_file()
-    ]
-    files += [layout.EVALUATIONS] if (run / layout.EVALUATIONS).is_file() else []
-    print("\n" + "=" * 72)
-    print(f"Run folder:      {run}  ({', '.join(files)})")
-    tb = manager.tensorboard_dir
-    if tb is not None:
-        print(f"TensorBoard:     {tb}  ->  tensorboard --logdir {tb.parent}")
-        logged = _logged(tb)
-        if logged:
-            print(f"Logged: {', '.join(logged)}.")
-    print("=" * 72)
-
-
-# what the summary says about the scalars a run logged, in this order
-TAG_NOTES = {
-    "alix/S": "alix/S (shift radius, px)",
-    "alix/nd": "alix/nd (ND of the final feature gradient)",
-    "train/": "train/*",
-    "eval/": "eval/*",
-}
-
-
-def _logged(tensorboard_dir: Path) -> list[str]:
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    tags = EventAccumulator(str(tensorboard_dir), size_guidance={"scalars": 1}).Reload().Tags()["scalars"]
-    return [note for prefix, note in TAG_NOTES.items() if any(tag.startswith(prefix) for tag in tags)]
 
 
 def main(argv: list[str] | None = None, command: str = COMMAND) -> int:
@@ -208,22 +133,40 @@ def _train(argv: list[str], command: str) -> int:
     if {"-h", "--help"} & set(argv):
         print(help_text(command))
         return 0
+    options, zoo_argv = _split(argv)
+    if options.resume is None:
+        run = TrainRun(options, [a for a in argv if a != "--no-progress"])
+    else:
+        run, zoo_argv = resumed(options, argv)
+    if "--track" in zoo_argv:
+        if importlib.util.find_spec("wandb") is None:
+            raise ValueError("--track needs Weights & Biases: pip install wandb")
+        if run.resume_from is None:  # rl-zoo3 starts the W&B run before it builds our manager
+            plan_of(run.argv)
+    reached_manager = []  # rl-zoo3 read the arguments and builds our manager
+
+    def manager(*args: Any, **kwargs: Any) -> ResumableExperimentManager:
+        reached_manager.append(True)
+        return ResumableExperimentManager(run, *args, **kwargs)
+
     with Interrupts() as interrupts:
-        run, zoo_argv, plan = resolve(argv)
-        if plan.options.demo:
-            print(
-                f"Demo run (reduced scale, not the paper's budget): {plan.demo}, evaluation every "
-                f"{plan.args.eval_freq} steps over {plan.args.eval_episodes} episodes"
-            )
         run.interrupts = interrupts
         retain_freed_memory()  # freed activations reused, not page-faulted afresh: same results, faster
         try:
-            run_zoo_command("train", zoo_argv, PROG, functools.partial(ResumableExperimentManager, run))
+            run_zoo_command("train", zoo_argv, PROG, manager)
         except TrainingInterrupted as stop:
             print(_stopped(stop, command), file=sys.stderr)
             return stop.exit_code
-    if run.model is not None:
-        print_summary(run.manager)
+        except ValueError:
+            raise
+        except Exception as error:
+            if reached_manager:
+                raise
+            # rl-zoo3 reading the arguments, before our manager
+            raise ValueError(
+                _unreadable_pair(zoo_argv)
+                or f"rl-zoo3 refused the arguments: {type(error).__name__}: {error}"
+            ) from None
     return 0
 
 

@@ -9,18 +9,22 @@ builds for the length of the call. That one name is the smallest seam: everythin
 (rl-zoo3's parser, seeding, W&B) and its whole ``train()`` path stay rl-zoo3's, and our manager receives
 every option rl-zoo3 parsed (its ``args``), passed on by keyword (:func:`manager_arguments`).
 
-What we rely on is listed here, :data:`TRAIN_OPTIONS` and :data:`MANAGER_PARAMETERS`; tests/test_zoo_drift.py
-compares them with the installed rl-zoo3 and fails the day an option or parameter is added, dropped or
-renamed. The checks of the hyperparameters are :mod:`sb3_alix.runs.validation`'s.
+Its parser is built as ours (:class:`~sb3_alix.commands.OneLineParser`: a bad option is one line), the
+other seam; :func:`parse_train_arguments` reads a command line with it alone (the sweep checks each run
+so). What we read of rl-zoo3 is listed here, :data:`TRAIN_OPTIONS` and :data:`MANAGER_PARAMETERS`;
+tests/test_zoo_drift.py compares them with the installed rl-zoo3 and fails the day one we rely on is
+dropped or renamed. The checks of the hyperparameters are :mod:`sb3_alix.runs.validation`'s.
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import inspect
 import io
 import runpy
 import sys
+import types
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,26 +32,18 @@ from typing import Any
 import yaml
 
 from sb3_alix.algorithms import ALGORITHMS
+from sb3_alix.commands import OneLineParser
 from sb3_alix.dqn_alix import DQNALIX
 
 # the per-key configs, package data (the checkout's root zoo_configs/ links here)
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
 
-# keys rl-zoo3's ExperimentManager consumes itself before building the model, with the types it reads
-# (wrappers and callbacks: a class path, or a list / dict of them with their kwargs). Its action noise
-# keys are left out: our algorithms take no ``action_noise``.
-_WRAPPERS = str | list | dict | None
-ZOO_KEYS: dict[str, Any] = {
-    "n_timesteps": int | float,
-    "n_envs": int,
-    "normalize": bool | str | dict,
-    "frame_stack": int,
-    "env_wrapper": _WRAPPERS,
-    "vec_env_wrapper": _WRAPPERS,
-    "callback": _WRAPPERS,
-    "monitor_kwargs": dict | str,
-    "env_kwargs": dict,
-}
+# hyperparameter keys rl-zoo3's ExperimentManager consumes itself before building the model (its action
+# noise keys are left out: our algorithms take no ``action_noise``)
+ZOO_KEYS = (
+    "n_timesteps", "n_envs", "normalize", "frame_stack", "env_wrapper", "vec_env_wrapper", "callback",
+    "monitor_kwargs", "env_kwargs",
+)  # fmt: skip
 # keys whose string values rl-zoo3 evaluates as Python (e.g. "dict(hidden_dim=256)" in the configs)
 ZOO_EVALUATED = ("policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs")
 
@@ -110,60 +106,41 @@ def config_for(config_file: str | Path, env_id: str, table: dict[str, Any] | Non
     raise ValueError(f"{config_file} has no entry for {env_id!r} and no 'default' entry")
 
 
-# the option strings of rl-zoo3's ``train`` parser, by destination (as of rl-zoo3 2.9; tests/test_zoo_drift.py)
+# the option strings of rl-zoo3's ``train`` parser that we read or set, by destination (as of rl-zoo3 2.9;
+# tests/test_zoo_drift.py)
 TRAIN_OPTIONS: dict[str, tuple[str, ...]] = {
     "algo": ("--algo",),
     "env": ("--env",),
     "tensorboard_log": ("-tb", "--tensorboard-log"),
     "trained_agent": ("-i", "--trained-agent"),
-    "truncate_last_trajectory": ("--truncate-last-trajectory",),
     "n_timesteps": ("-n", "--n-timesteps"),
     "num_threads": ("--num-threads",),
     "log_interval": ("--log-interval",),
     "eval_freq": ("--eval-freq",),
-    "optimization_log_path": ("--optimization-log-path",),
     "eval_episodes": ("--eval-episodes",),
     "n_eval_envs": ("--n-eval-envs",),
     "save_freq": ("--save-freq",),
-    "save_replay_buffer": ("--save-replay-buffer",),
     "log_folder": ("-f", "--log-folder"),
     "seed": ("--seed",),
-    "vec_env": ("--vec-env",),
     "device": ("--device",),
     "n_trials": ("--n-trials",),
     "max_total_trials": ("--max-total-trials",),
-    "optimize_hyperparameters": ("-optimize", "--optimize-hyperparameters"),
-    "no_optim_plots": ("--no-optim-plots",),
     "n_jobs": ("--n-jobs",),
-    "sampler": ("--sampler",),
-    "pruner": ("--pruner",),
     "n_startup_trials": ("--n-startup-trials",),
     "n_evaluations": ("--n-evaluations",),
-    "storage": ("--storage",),
-    "study_name": ("--study-name",),
     "trial_id": ("--trial-id",),
     "verbose": ("--verbose",),
-    "gym_packages": ("--gym-packages",),
     "env_kwargs": ("--env-kwargs",),
     "eval_env_kwargs": ("--eval-env-kwargs",),
     "hyperparams": ("-params", "--hyperparams"),
     "conf_file": ("-conf", "--conf-file"),
-    "uuid": ("-uuid", "--uuid"),
     "track": ("--track",),
-    "wandb_project_name": ("--wandb-project-name",),
-    "wandb_entity": ("--wandb-entity",),
-    "wandb_group": ("--wandb-group",),
     "progress": ("-P", "--progress"),
-    "wandb_tags": ("-tags", "--wandb-tags"),
 }
-# the parameters of rl-zoo3's ExperimentManager.__init__, in its order (we pass them by keyword)
+# the parameters of rl-zoo3's ExperimentManager.__init__ that our manager reads or sets (it passes every
+# one on by keyword)
 MANAGER_PARAMETERS: tuple[str, ...] = (
-    "args", "algo", "env_id", "log_folder", "tensorboard_log", "n_timesteps", "eval_freq",
-    "n_eval_episodes", "save_freq", "hyperparams", "env_kwargs", "eval_env_kwargs", "trained_agent",
-    "optimize_hyperparameters", "storage", "study_name", "n_trials", "max_total_trials", "n_jobs",
-    "sampler", "pruner", "optimization_log_path", "n_startup_trials", "n_evaluations",
-    "truncate_last_trajectory", "uuid_str", "seed", "log_interval", "save_replay_buffer", "verbose",
-    "vec_env_type", "n_eval_envs", "no_optim_plots", "device", "config", "show_progress", "trial_id",
+    "args", "tensorboard_log", "hyperparams", "env_kwargs", "eval_env_kwargs", "config", "uuid_str",
 )  # fmt: skip
 
 
@@ -195,11 +172,16 @@ def _arguments(prog: str, argv: Sequence[str]) -> Iterator[None]:
 
 
 def run_zoo_command(
-    command: str, argv: Sequence[str], prog: str, manager: Callable[..., Any] | None = None
+    command: str,
+    argv: Sequence[str],
+    prog: str,
+    manager: Callable[..., Any] | None = None,
+    parser: type[argparse.ArgumentParser] = OneLineParser,
 ) -> None:
     """Run rl-zoo3's ``command`` (``train``, ``enjoy`` or ``record_video``) on ``argv`` as ``python -m
     rl_zoo3.<command>`` would (``prog``: the name in its usage line), with our keys registered; for
-    train, ``manager`` is the ``ExperimentManager`` it builds (called with rl-zoo3's arguments)."""
+    train, ``manager`` is the ``ExperimentManager`` it builds (called with rl-zoo3's arguments) and
+    ``parser`` the class of its parser (ours refuses a bad option with one ``ValueError`` line)."""
     register_with_rl_zoo()
     with _arguments(prog, argv):
         if command == "record_video":  # a script, not a function
@@ -211,12 +193,36 @@ def run_zoo_command(
         else:
             import rl_zoo3.train as zoo_train
 
-            standard = zoo_train.ExperimentManager
-            zoo_train.ExperimentManager = manager or standard
+            standard = zoo_train.ExperimentManager, zoo_train.argparse
+            zoo_train.ExperimentManager = manager or standard[0]
+            zoo_train.argparse = types.SimpleNamespace(**{**vars(argparse), "ArgumentParser": parser})
             try:
                 zoo_train.train()
             finally:
-                zoo_train.ExperimentManager = standard
+                zoo_train.ExperimentManager, zoo_train.argparse = standard
+
+
+class _Parsed(Exception):  # noqa: N818 (not an error)
+    def __init__(self, namespace: argparse.Namespace) -> None:
+        super().__init__("parsed")
+        self.namespace = namespace
+
+
+class _ParseOnly(OneLineParser):
+    """rl-zoo3's train parser that ends ``train()`` with what it parsed, before anything runs."""
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> argparse.Namespace:  # type: ignore[override]
+        raise _Parsed(super().parse_args(args, namespace))
+
+
+def parse_train_arguments(argv: Sequence[str], prog: str) -> argparse.Namespace:
+    """rl-zoo3's parsed ``train`` options of ``argv``, from its own parser (``train()`` builds it and
+    stops as it parses: nothing else of it runs); a bad option is one ``ValueError`` line."""
+    try:
+        run_zoo_command("train", argv, prog, parser=_ParseOnly)
+    except _Parsed as parsed:
+        return parsed.namespace
+    raise RuntimeError("rl-zoo3's train() did not parse its arguments")
 
 
 def zoo_help(command: str, prog: str) -> str:

@@ -22,6 +22,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_alix.checks import require
 from sb3_alix.common.policies import ALIXPolicy
 from sb3_alix.extractors import ALIXCnn, orthogonal_init
 
@@ -97,8 +98,6 @@ class DrQCritic(nn.Module):
         self, repr_dim: int, action_dim: int, features_dim: int, hidden_dim: int, q_heads: str = "separate"
     ) -> None:
         super().__init__()
-        if q_heads not in Q_HEAD_LAYOUTS:
-            raise ValueError(f"q_heads must be one of {Q_HEAD_LAYOUTS}, got {q_heads!r}")
         self.q_heads = q_heads
         self.trunk = trunk(repr_dim, features_dim)
         if q_heads == "ensemble":
@@ -144,8 +143,6 @@ def build_actor_critic(
     docstring), zero biases. An agent takes ``q_heads`` / ``q_head_init`` from its preset's recipe
     (:mod:`sb3_alix.recipes`).
     """
-    if q_head_init not in Q_HEAD_GAINS:
-        raise ValueError(f"q_head_init must be one of {sorted(Q_HEAD_GAINS)}, got {q_head_init!r}")
     actor = DrQActor(repr_dim, action_dim, features_dim, hidden_dim)
     critic = DrQCritic(repr_dim, action_dim, features_dim, hidden_dim, q_heads)
     critic_target = DrQCritic(repr_dim, action_dim, features_dim, hidden_dim, q_heads)
@@ -189,7 +186,6 @@ class TD3ALIXPolicy(ALIXPolicy):
     trained_networks = ("encoder", "actor", "critic")
     compiled_heads = ("actor", "critic", "critic_target")
     constructor_attributes = (*ALIXPolicy.constructor_attributes, "q_heads", "q_head_init")
-    argument_choices = {"q_heads": Q_HEAD_LAYOUTS, "q_head_init": tuple(Q_HEAD_GAINS)}
 
     def __init__(
         self,
@@ -205,18 +201,13 @@ class TD3ALIXPolicy(ALIXPolicy):
         q_heads: str = "separate",
         q_head_init: str = "linear",
     ) -> None:
-        self.check_arguments(self.given(locals()))
-        if not normalize_images:
-            raise ValueError(
-                "normalize_images=False is not supported: the encoder scales uint8 pixels itself "
-                "(ALIXCnn.preprocess); pass float observations in [0, 1] to skip the scaling"
-            )
+        self.check_options(features_dim, hidden_dim, encoder_kwargs, normalize_images, q_heads, q_head_init)
         encoder_kwargs = dict(encoder_kwargs or {})
         super().__init__(
             observation_space,
             action_space,
             features_extractor_class=ALIXCnn,
-            features_extractor_kwargs=self.encoder_options(encoder_kwargs, projection=False),
+            features_extractor_kwargs=self.encoder_options(encoder_kwargs, features_dim),
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
@@ -226,6 +217,33 @@ class TD3ALIXPolicy(ALIXPolicy):
         self.q_heads, self.q_head_init = q_heads, q_head_init
         self.exploration_std = 1.0
         self._build(lr_schedule)
+
+    @classmethod
+    def fixed_encoder_options(cls, features_dim: int) -> dict[str, Any]:
+        # the flat conv map: actor and critic each project it with their own trunk
+        return {"projection": False, "dual_step_in_backward": False}
+
+    @classmethod
+    def check_options(
+        cls,
+        features_dim: int,
+        hidden_dim: int,
+        encoder_kwargs: dict[str, Any] | None,
+        normalize_images: bool,
+        q_heads: str,
+        q_head_init: str,
+    ) -> None:
+        """The constructor's checks (before anything is built)."""
+        cls.check_shared_options(features_dim, hidden_dim, encoder_kwargs, normalize_images)
+        require(
+            q_heads in Q_HEAD_LAYOUTS, "q_heads", q_heads, f"one of {', '.join(map(repr, Q_HEAD_LAYOUTS))}"
+        )
+        require(
+            q_head_init in Q_HEAD_GAINS,
+            "q_head_init",
+            q_head_init,
+            f"one of {', '.join(map(repr, Q_HEAD_GAINS))}",
+        )
 
     def _build(self, lr_schedule: Schedule) -> None:
         self.encoder: ALIXCnn = self.make_features_extractor()

@@ -12,11 +12,12 @@ from typing import Any, ClassVar
 
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 
-from sb3_alix.arguments import AT_LEAST_1, POSITIVE
 from sb3_alix.buffers import ready_to_sample
+from sb3_alix.checks import BadArgument, is_int, is_number, require
 from sb3_alix.common.log_keys import record_updates
 from sb3_alix.common.off_policy import (
     ALIXOffPolicyAlgorithm,
@@ -54,11 +55,16 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
     :param nd_log_every: without an adaptive ``S`` (``td3_lix``, ``drqv2``, ``td3_noaug``) ND is only
         logged: measure it on every ``nd_log_every``-th update (10; ``alix/nd`` is their mean).
         With ``S`` (``td3_alix``, ``drqv2_adaptive``) every update measures it to step ``S``.
-    :param options: the agent base's keyword options (:class:`~sb3_alix.common.off_policy.ALIXOffPolicyAlgorithm`):
-        ``regularizer`` (class default; :mod:`sb3_alix.extractors`), ``lix_in_target`` (encode the TD
-        target's ``next_obs`` with the regulariser active, as the released code does: ``True``),
-        ``precision``, ``channels_last``, ``replay_buffer_class``, ``replay_buffer_kwargs``,
-        ``stats_window_size``, ``tensorboard_log``, ``verbose``, ``seed``, ``device``.
+    :param policy_kwargs: the policy's (:class:`~sb3_alix.td3_alix.policies.TD3ALIXPolicy`).
+    :param regularizer: the encoder's regulariser (``None``: the class's; :mod:`sb3_alix.extractors`).
+    :param lix_in_target: encode the TD target's ``next_obs`` with the regulariser active, as the
+        released code does (``True``).
+    :param precision: ``"float32"`` or ``"bf16"`` (the encoder's convs; :mod:`sb3_alix.fast_path`).
+    :param channels_last: the encoder convolves in channels-last memory format.
+    :param compile: ``torch.compile`` the networks, ND and the dual step (:mod:`sb3_alix.compiling`).
+    :param replay_buffer_class: ``None``: :class:`~sb3_alix.buffers.FrameStackNStepReplayBuffer`.
+    :param replay_buffer_kwargs: its kwargs beside the agent's (``n_steps``, ``gamma``, frame stack).
+    :param stats_window_size, tensorboard_log, verbose, seed, device: SB3's.
 
     The preset's recipe (:mod:`sb3_alix.recipes`, ``policy_kwargs.encoder_kwargs.preset``) sets
     the critic's ``q_heads`` / ``q_head_init`` unless ``policy_kwargs`` does, and the replay buffer's
@@ -73,8 +79,6 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
     action_space_type: ClassVar[type[spaces.Space]] = spaces.Box
     unsaved_attributes = ("encoder", "actor", "critic", "critic_target", "_std_at")
     saved_optimizers = ("actor.optimizer", "critic.optimizer")
-    argument_ranges = {"std_clip": POSITIVE, "nd_log_every": AT_LEAST_1}
-    argument_parsers = {"std_schedule": parse_schedule}
 
     def __init__(
         self,
@@ -94,12 +98,55 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
         std_clip: float = 0.3,
         nd_log_every: int = 10,
         policy_kwargs: dict[str, Any] | None = None,
+        regularizer: str | None = None,
+        lix_in_target: bool = True,
+        precision: str = "float32",
+        channels_last: bool = False,
+        compile: bool = False,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
         _init_setup_model: bool = True,
-        **options: Any,
     ) -> None:
-        arguments = self.given(locals(), "options")
-        self.check_arguments(arguments)
-        super().__init__(**self.base_arguments(arguments))
+        try:
+            parse_schedule(std_schedule)
+        except ValueError as error:
+            raise BadArgument(
+                "std_schedule", std_schedule, f"a number or a schedule string ({error})"
+            ) from None
+        require(is_number(std_clip) and std_clip > 0, "std_clip", std_clip, "a number > 0")
+        require(is_int(nd_log_every) and nd_log_every >= 1, "nd_log_every", nd_log_every, "an int >= 1")
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            n_steps=n_steps,
+            obs_frame_stack=obs_frame_stack,
+            policy_kwargs=policy_kwargs,
+            regularizer=regularizer,
+            lix_in_target=lix_in_target,
+            precision=precision,
+            channels_last=channels_last,
+            compile=compile,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+        )
         self.std_schedule = std_schedule
         self.std_clip = std_clip
         self.nd_log_every = nd_log_every
