@@ -320,7 +320,9 @@ def _check_image_space(space: gym.Space, normalized_image: bool, arch: str) -> N
                 f"{expected}; this one looks channel-last (SB3's VecTransposeImage puts channels first)",
             )
         raise BadArgument(
-            "observation_space", space, f"{expected} of at least 15x15 for the {arch!r} encoder"
+            "observation_space",
+            space,
+            f"{expected} of at least 15x15 ({height}x{width} is too small for the {arch!r} encoder)",
         )
 
 

@@ -3,8 +3,8 @@ handed back before it sets anything up (no run folder, env or model)."""
 
 from __future__ import annotations
 
-from sb3_alix.runs.experiment import ResumableExperimentManager
-from sb3_alix.runs.train import PROG, resolve
+from sb3_alix.runs.experiment import ResumableExperimentManager, TrainRun
+from sb3_alix.runs.train import PROG, _split
 from sb3_alix.runs.zoo import run_zoo_command
 
 
@@ -15,7 +15,8 @@ class _Built(Exception):  # noqa: N818
 
 
 def manager_of(argv: list[str]) -> ResumableExperimentManager:
-    run, zoo_argv, _ = resolve(argv)
+    options, zoo_argv = _split(argv)
+    run = TrainRun(options, argv)
 
     def build(*args, **kwargs):
         raise _Built(ResumableExperimentManager(run, *args, **kwargs))

@@ -1,7 +1,5 @@
 """ALIXCnn on its own and dropped into stock SB3 / sb3-contrib algorithms."""
 
-import re
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -11,6 +9,7 @@ from stable_baselines3 import DDPG, DQN, SAC, TD3
 from stable_baselines3.common.envs import FakeImageEnv
 
 from sb3_alix import ALIXCnn
+from sb3_alix.checks import BadArgument
 from sb3_alix.layers import ALIX, LIX, AdaptiveRandomShift, RandomShift
 
 IMAGE = gym.spaces.Box(0, 255, (9, 84, 84), np.uint8)
@@ -76,6 +75,7 @@ def test_s_adapts_in_train_mode_only():
         (gym.spaces.Box(0, 1, (9, 84, 84), np.float32), "normalized_image"),
         (gym.spaces.Discrete(3), "channel-first image"),
         (gym.spaces.Box(0, 255, (3, 12, 12), np.uint8), "too small"),
+        (gym.spaces.Box(0, 255, (3, 2, 2), np.uint8), "2x2 is too small"),  # channel-first, not channel-last
     ],
 )
 def test_bad_observation_space_is_rejected(space, match):
@@ -109,27 +109,42 @@ def test_a_shared_s_is_the_same_module():
     copy = ALIXCnn(IMAGE, adaptive_shift=online.adaptive_shift)
     assert copy.adaptive_shift is online.adaptive_shift
     assert all(m.shift is online.adaptive_shift for m in copy.modules() if isinstance(m, ALIX))
-    with pytest.raises(ValueError, match="needs regularizer 'alix' or 'adaptive_shift'"):
+    with pytest.raises(BadArgument) as refused:
         ALIXCnn(IMAGE, regularizer="lix", adaptive_shift=online.adaptive_shift)
-    with pytest.raises(ValueError, match=r"^adaptive_shift = 1.0: must be AdaptiveShift or None$"):
+    assert (
+        refused.value.name == "adaptive_shift"
+        and "regularizer 'alix' or 'adaptive_shift'" in refused.value.allowed
+    )
+    with pytest.raises(BadArgument) as refused:
         ALIXCnn(IMAGE, adaptive_shift=1.0)
+    assert (refused.value.name, refused.value.value) == ("adaptive_shift", 1.0)
 
 
 @pytest.mark.parametrize(
-    "kwargs,message",
+    "kwargs,name,allowed",
     [
-        ({"regularizer": "cutout"}, "regularizer = 'cutout': must be one of 'alix', 'lix', 'shift', "),
-        ({"preset": "mine"}, "preset = 'mine': must be one of 'released', 'paper', 'atari' or None"),
-        ({"alix_layers": "first"}, "alix_layers = 'first': must be one of 'all', 'last' or None"),
-        ({"arch": "nature"}, "arch = 'nature': must be one of 'drqv2', 'atari'"),
-        ({"features_dim": 0}, "features_dim = 0: must be >= 1"),
-        ({"lix_shift": -1.0}, "lix_shift = -1.0: must be >= 0"),
-        ({"alix_kwargs": {"target": 0.5}}, "alix_kwargs.target: unknown; valid: betas, eps, initial_shift"),
+        ({"regularizer": "cutout"}, "regularizer", "'alix', 'lix', 'shift'"),
+        ({"preset": "mine"}, "preset", "'released', 'paper', 'atari'"),
+        ({"alix_layers": "first"}, "alix_layers", "'all', 'last' or None"),
+        ({"arch": "nature"}, "arch", "'drqv2', 'atari'"),
+        ({"features_dim": 0}, "features_dim", ">= 1"),
+        ({"lix_shift": -1.0}, "lix_shift", ">= 0"),
+        ({"shift_pad": 2.5}, "shift_pad", "an int >= 0"),
+        ({"per_sample": 1}, "per_sample", "a bool"),
+        (
+            {"alix_kwargs": {"target": 0.5}},
+            "alix_kwargs.target",
+            "a parameter of AdaptiveShift (did you mean",
+        ),
+        ({"alix_kwargs": {"nd_target": -0.1}}, "alix_kwargs.nd_target", ">= 0"),
+        ({"alix_kwargs": {"min_shift": 3.0}}, "alix_kwargs.min_shift", "[0, max_shift = 2.5]"),
     ],
 )
-def test_bad_options_are_rejected(kwargs, message):
-    with pytest.raises(ValueError, match="^" + re.escape(message)):
+def test_bad_options_are_rejected(kwargs, name, allowed):
+    with pytest.raises(BadArgument) as refused:
         ALIXCnn(IMAGE, **kwargs)
+    assert refused.value.name == name and allowed in refused.value.allowed, refused.value
+    assert refused.value.value == next(iter(kwargs.values())) or "." in name
 
 
 def test_dual_step_outside_backward():

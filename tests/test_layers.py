@@ -140,8 +140,9 @@ def test_lix_layer_only_active_in_train_mode():
         assert th.equal(layer(z), z)
     assert layer.override is None
     assert layer.fixed_radius == layer.radius() == 2.0
-    with pytest.raises(ValueError, match=r"^radius = -0.5: must be >= 0 \(pixels\)$"):
+    with pytest.raises(ValueError) as refused:
         LIX(radius=-0.5)
+    assert (refused.value.name, refused.value.value) == ("radius", -0.5) and ">= 0" in refused.value.allowed
 
 
 def test_lix_mixes_only_within_radius():

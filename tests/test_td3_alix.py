@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import TD3_SMALL, small_td3
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 
@@ -13,16 +14,10 @@ from sb3_alix.layers import LIX, RandomShift
 from sb3_alix.td3_alix import TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug
 
 VARIANTS = [TD3ALIX, TD3LIX, DrQV2, DrQV2Adaptive, TD3NoAug]
-SMALL = dict(buffer_size=2000, learning_starts=64, batch_size=16, policy_kwargs=dict(hidden_dim=64))
-
-
-def fixture_model(cls=TD3ALIX, seed=0, **kwargs):
-    params = {**SMALL, **kwargs}
-    return cls("CnnPolicy", gym.make("pixel-reach"), seed=seed, **params)
 
 
 def test_drqv2_layout():
-    model = fixture_model()
+    model = small_td3()
     policy = model.policy
     critic_params = {id(p) for g in model.critic.optimizer.param_groups for p in g["params"]}
     actor_params = {id(p) for g in model.actor.optimizer.param_groups for p in g["params"]}
@@ -38,13 +33,13 @@ def test_drqv2_layout():
 
 
 def test_replay_is_frame_deduplicating_n_step():
-    model = fixture_model()
+    model = small_td3()
     assert isinstance(model.replay_buffer, FrameStackNStepReplayBuffer)
     assert model.replay_buffer.n_steps == 3
 
 
 def test_actor_loss_never_reaches_encoder_or_s():
-    model = fixture_model()
+    model = small_td3()
     model.learn(100)
     s_before = model.encoder.adaptive_shift.S.clone()
     model.policy.set_training_mode(True)
@@ -60,7 +55,7 @@ def test_actor_loss_never_reaches_encoder_or_s():
 def test_critic_interface_by_hand():
     """td_target / outputs / q_values / td_loss (what train() and the diagnostics use) against numpy:
     with std 0 the target action is the actor's mean."""
-    model = fixture_model(n_steps=3)
+    model = small_td3(n_steps=3)
     model.learn(80)
     model.policy.set_training_mode(False)
     data = model.replay_buffer.sample(8)
@@ -82,7 +77,7 @@ def test_critic_interface_by_hand():
 
 
 def test_critic_update_moves_s_and_target_is_an_ema():
-    model = fixture_model(tau=0.5)
+    model = small_td3(tau=0.5)
     model.learn(100)
     s_before = model.encoder.adaptive_shift.S.item()
     online = [p.clone() for p in model.critic.parameters()]
@@ -99,7 +94,7 @@ def test_critic_update_moves_s_and_target_is_an_ema():
 @pytest.mark.parametrize("lix_in_target", [True, False])
 def test_target_encoding_switch(lix_in_target, monkeypatch):
     """The TD target's next_obs encoding runs with LIX active (released code) or without."""
-    model = fixture_model(TD3LIX, lix_in_target=lix_in_target)
+    model = small_td3(TD3LIX, lix_in_target=lix_in_target)
     model.learn(80)
     seen = []
     layer = next(m for m in model.encoder.modules() if isinstance(m, LIX))
@@ -117,7 +112,7 @@ def test_target_encoding_switch(lix_in_target, monkeypatch):
 
 
 def test_exploration_std_follows_schedule():
-    model = fixture_model(std_schedule="linear(1.0,0.1,100)")
+    model = small_td3(std_schedule="linear(1.0,0.1,100)")
     model.learn(50)
     assert model.policy.exploration_std == pytest.approx(1.0 - 0.9 * 0.5, abs=0.01)
     model.learn(100, reset_num_timesteps=False)
@@ -126,7 +121,7 @@ def test_exploration_std_follows_schedule():
 
 @pytest.mark.parametrize("cls", VARIANTS, ids=[c.__name__ for c in VARIANTS])
 def test_each_variant_runs_on_fixture(cls):
-    model = fixture_model(cls)
+    model = small_td3(cls)
     model.learn(200)
     assert model.encoder.regularizer == cls.default_regularizer
     assert model._n_updates > 0
@@ -155,7 +150,7 @@ def test_each_variant_runs_on_real_dmc(cls):
 
 
 def test_save_load_round_trip_and_identical_continuation(tmp_path):
-    model = fixture_model()
+    model = small_td3()
     model.learn(150)
     model.save(tmp_path / "model")
     model.save_replay_buffer(tmp_path / "buffer")
@@ -192,7 +187,7 @@ def test_save_load_round_trip_and_identical_continuation(tmp_path):
 
 def test_bad_configurations_fail_clearly():
     with pytest.raises(AssertionError, match="only supports"):
-        TD3ALIX("CnnPolicy", gym.make("pixel-reach-discrete"), **SMALL)
+        TD3ALIX("CnnPolicy", gym.make("pixel-reach-discrete"), **TD3_SMALL)
     with pytest.raises(
         ValueError, match=r"^regularizer = 'none' conflicts with policy_kwargs.encoder_kwargs"
     ):
@@ -203,9 +198,9 @@ def test_bad_configurations_fail_clearly():
             policy_kwargs=dict(encoder_kwargs=dict(regularizer="alix")),
         )
     with pytest.raises(ValueError, match="linear"):
-        TD3ALIX("CnnPolicy", gym.make("pixel-reach"), std_schedule="linear(1.0, 0.1)", **SMALL)
-    with pytest.raises(ValueError, match="3-D uint8 Box observation space"):
-        TD3ALIX("CnnPolicy", gym.make("Pendulum-v1"), obs_frame_stack=1, **SMALL)
+        TD3ALIX("CnnPolicy", gym.make("pixel-reach"), std_schedule="linear(1.0, 0.1)", **TD3_SMALL)
+    with pytest.raises(ValueError, match=r"^env.observation_space = Box\(.*\): must be a uint8 image Box"):
+        TD3ALIX("CnnPolicy", gym.make("Pendulum-v1"), obs_frame_stack=1, **TD3_SMALL)
 
 
 @pytest.mark.parametrize(

@@ -35,13 +35,10 @@ from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
 from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeEnv
 
 from sb3_alix.checks import is_bool, is_int, is_number, require
-from sb3_alix.envs.registration import ATARI100K_GAMES
+from sb3_alix.envs.registration import ATARI100K_GAMES, ATARI_FRAME_STACK, ATARI_SCREEN_SIZE
 
 ACTION_REPEAT = 4
 """Paper table 7: action repetitions (1 agent step = 4 frames)."""
-
-SCREEN_SIZE = 84  # pixels, grayscale
-FRAME_STACK = 4
 
 MAX_EPISODE_FRAMES = 108_000
 """Paper table 7: max episode frames (27,000 agent steps at action repeat 4)."""
@@ -77,8 +74,8 @@ class Atari100kEnv(AtariEnv):
 def make_atari100k(
     game: str,
     frame_skip: int = ACTION_REPEAT,
-    screen_size: int = SCREEN_SIZE,
-    frame_stack: int = FRAME_STACK,
+    screen_size: int = ATARI_SCREEN_SIZE,
+    frame_stack: int = ATARI_FRAME_STACK,
     noop_max: int = 30,
     repeat_action_probability: float = 0.0,
     clip_rewards: bool = True,

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_alix.checks import is_bool, is_int, require
-from sb3_alix.envs.registration import SelfTruncatingMixin
+from sb3_alix.envs.registration import FIXTURE_FRAME_STACK, FIXTURE_IMAGE_SIZE, SelfTruncatingMixin
 
 # Discrete actions: stay, up (+y), down (-y), left (-x), right (+x).
 DISCRETE_MOVES = np.array([[0, 0], [0, 1], [0, -1], [-1, 0], [1, 0]], dtype=np.float64)
@@ -32,8 +32,6 @@ env kwargs: ``reset(seed=s)`` for ``s`` in 0-199, the action space seeded 0 once
 random actions, ``scripted``: :meth:`PixelReachEnv.scripted_action`."""
 
 
-IMAGE_SIZE = 32  # pixels: the smallest image an encoder of this package takes, doubled
-FRAME_STACK = 3
 EPISODE_LENGTH = 50  # steps; the scores' range is [0, EPISODE_LENGTH] (sb3_alix.evaluation.score_ranges)
 
 
@@ -99,8 +97,8 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
     def __init__(
         self,
         discrete: bool = False,
-        image_size: int = IMAGE_SIZE,
-        frame_stack: int = FRAME_STACK,
+        image_size: int = FIXTURE_IMAGE_SIZE,
+        frame_stack: int = FIXTURE_FRAME_STACK,
         episode_length: int = EPISODE_LENGTH,
         grayscale: bool = False,
         random_goal: bool = True,

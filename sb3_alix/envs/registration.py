@@ -76,10 +76,16 @@ DMC_SUITE_TASKS: tuple[tuple[str, str], ...] = (
 
 # The manipulation task of the paper, built from dm_control.manipulation's reach_duplo_vision.
 REACH_DUPLO = ("manipulation", "reach_duplo")
-# DMCPixelEnv's defaults, DrQ-v2's conventions (here: its module imports dm_control)
+# DMCPixelEnv's defaults, DrQ-v2's conventions (here, where the ids' shapes are known: its module imports
+# dm_control)
 DMC_IMAGE_SIZE = 84
 DMC_ACTION_REPEAT = 2  # agent step = 2 control steps (frames)
 DMC_FRAME_STACK = 3
+# the Atari factory's and the fixtures' defaults of their observations' shape
+ATARI_SCREEN_SIZE = 84  # pixels, grayscale
+ATARI_FRAME_STACK = 4
+FIXTURE_IMAGE_SIZE = 32
+FIXTURE_FRAME_STACK = 3
 
 
 def dmc_env_id(domain: str, task: str) -> str:
@@ -188,16 +194,12 @@ def frame_shape(env_id: str, env_kwargs: dict | None = None) -> tuple[int, int, 
 def _frames_of(env_id: str, env_kwargs: dict) -> tuple[int, int, int, int] | None:
     """``(frame_stack, channels, H, W)`` of an sb3_alix id's observations."""
     if env_id in _ATARI_KWARGS:  # grayscale frames
-        from sb3_alix.envs.atari import FRAME_STACK, SCREEN_SIZE
-
-        size = env_kwargs.get("screen_size", SCREEN_SIZE)
-        return (env_kwargs.get("frame_stack", FRAME_STACK), 1, size, size)
+        size = env_kwargs.get("screen_size", ATARI_SCREEN_SIZE)
+        return (env_kwargs.get("frame_stack", ATARI_FRAME_STACK), 1, size, size)
     if env_id in _FIXTURE_KWARGS:
-        from sb3_alix.envs import fixtures
-
-        size = env_kwargs.get("image_size", fixtures.IMAGE_SIZE)
+        size = env_kwargs.get("image_size", FIXTURE_IMAGE_SIZE)
         channels = 1 if env_kwargs.get("grayscale", False) else 3
-        return (env_kwargs.get("frame_stack", fixtures.FRAME_STACK), channels, size, size)
+        return (env_kwargs.get("frame_stack", FIXTURE_FRAME_STACK), channels, size, size)
     if env_id in _DMC_KWARGS:
         size = env_kwargs.get("image_size", DMC_IMAGE_SIZE)
         return (env_kwargs.get("frame_stack", DMC_FRAME_STACK), 3, size, size)
