@@ -114,7 +114,7 @@ def read_train_args(run: str | Path) -> dict[str, Any]:
     path = Path(run, TRAIN_ARGS)
     try:
         record = json.loads(path.read_text())
-        record["argv"], record["cwd"]
+        record["argv"], record["cwd"], record["run_folder"], record["tensorboard"]
     except FileNotFoundError:
         raise ValueError(f"{path} is missing: the run folder was not made by train.py") from None
     except (ValueError, KeyError, TypeError) as error:
@@ -125,9 +125,9 @@ def read_train_args(run: str | Path) -> dict[str, Any]:
 def resumed_tensorboard_dir(run: str | Path, record: dict[str, Any]) -> Path | None:
     """Where a resumed run writes TensorBoard: its own folder when resumed in place; a copied or moved
     run folder writes into itself (``<run>/tensorboard/<name>``), never into the original's."""
-    if record.get("tensorboard") is None:
+    if record["tensorboard"] is None:
         return None
-    if record.get("run_folder") == str(Path(run).resolve()):
+    if record["run_folder"] == str(Path(run).resolve()):
         return Path(record["tensorboard"])
     return Path(run, TENSORBOARD_DIR, Path(record["tensorboard"]).name)
 

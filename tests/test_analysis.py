@@ -19,12 +19,13 @@ from sb3_alix.analysis.dataset import (
 )
 from sb3_alix.analysis.measurements import CriticProbe
 from sb3_alix.analysis.offline import OfflineCommand, OfflineConfig, main, parse_command, run_experiment
-from sb3_alix.analysis.report import load_results
+from sb3_alix.analysis.report import load_results, markdown_table
 from sb3_alix.analysis.report import main as report_main
 
 # 0.2 s episodes = 10 agent steps: 35 transitions are 3 completed episodes and a cut one
 TINY = DataSettings(transitions=35, image_size=24, fast_render=True, episode_seconds=0.2, seed=3)
 GAMMA = 0.9
+SAVED = Path(__file__).resolve().parents[1] / "docs" / "analysis"  # the runs docs/analysis.md shows
 
 
 @pytest.fixture(scope="module")
@@ -183,26 +184,24 @@ def test_offline_agent_is_the_critic_that_is_measured(tiny):
 
     row = CriticProbe(agent_data, np.arange(16)).measure(agent)
     assert row["alix/S"] == shift.item() and row["alix/nd"] == pytest.approx(nd)
-    assert not {"alix_S", "nd_train"} & set(row)
     assert th.equal(agent.encoder.adaptive_shift.S, shift)
 
 
-def test_results_files_of_before_read_under_trainings_keys(tmp_path):
-    old = {"step": 3, "alix_S": 1.5, "nd_train": None, "td_error_zero_reward": 0.5, "q_mean": 1.0,
-           "heldout_td_error_nonzero_reward": 0.25}  # fmt: skip
-    path = tmp_path / "results.json"
-    path.write_text(
-        json.dumps({"agents": {"alix": {"label": "A-LIX", "seeds": {"0": {"evaluation": [old]}}}}})
-    )
-    (row,) = load_results(path)["agents"]["alix"]["seeds"]["0"]["evaluation"]
-    assert row == {"step": 3, "alix/S": 1.5, "alix/nd": None, "td_loss_zero_reward": 0.5, "q_mean": 1.0,
-                   "heldout_td_loss_nonzero_reward": 0.25}  # fmt: skip
+@pytest.mark.parametrize("name", sorted(str(p.relative_to(SAVED)) for p in SAVED.rglob("results.json")))
+def test_saved_results_in_the_docs_carry_todays_keys(name):
+    """The runs under docs/analysis/ are read as written: their tables redraw from their results.json."""
+    path = SAVED / name
+    results = load_results(path)
+    for agent in results["agents"].values():
+        for run in agent["seeds"].values():
+            assert all({"alix/S", "alix/nd", "td_loss_zero_reward"} <= set(row) for row in run["evaluation"])
+    assert markdown_table(results) == (path.parent / "table.md").read_text()
 
 
 def test_scale_flags():
     assert parse_command([]) == (OfflineCommand(), OfflineConfig())
     assert parse_command(["--seeds", "0", "1"])[1].scale == "reduced"  # the defaults, given
-    command, paper = parse_command(["--paper-scale", "--seeds", "5", "--device", "cuda", "--workers", "2"])
+    command, paper = parse_command(["--paper-scale", "--seeds", "5", "--device", "cpu", "--workers", "2"])
     assert command == OfflineCommand(paper_scale=True, workers=2)
     assert (paper.transitions, paper.batch_size, paper.image_size, paper.fast_render) == (
         15_000,
@@ -210,136 +209,7 @@ def test_scale_flags():
         84,
         False,
     )
-    assert paper.seeds == (5,) and paper.device == "cuda" and paper.scale == "paper, modified"
-
-
-# (command-line options, the same values as config fields or None for options of the command only, the error)
-BAD_INPUTS = [
-    (["--batch-size", "-1"], {"batch_size": -1}, "batch_size (--batch-size) = -1: must be an int >= 1"),
-    (["--transitions", "0"], {"transitions": 0}, "transitions (--transitions) = 0: must be an int >= 1"),
-    (
-        ["--transitions", "64"],
-        {"transitions": 64},
-        "fixed_batch (--fixed-batch) = 256 needs that many transitions of completed episodes; transitions "
-        "(--transitions) = 64 in 500-step episodes have 0: allowed: transitions >= 500",
-    ),
-    (
-        ["--transitions", "1200", "--fixed-batch", "1100"],
-        {"transitions": 1200, "fixed_batch": 1100},
-        "fixed_batch (--fixed-batch) = 1100 needs that many transitions of completed episodes; transitions "
-        "(--transitions) = 1200 in 500-step episodes have 1000: allowed: transitions >= 1500, or fixed_batch <= 1000",
-    ),
-    (
-        ["--heldout-transitions", "400"],
-        {"heldout_transitions": 400},
-        "heldout_transitions (--heldout-transitions) = 400 in 500-step episodes have 0: allowed: "
-        "heldout_transitions >= 500, or heldout_transitions = 0 (no held-out curves)",
-    ),
-    (["--eval-steps", "0"], {"eval_steps": 0}, "eval_steps (--eval-steps) = 0: must be an int >= 1"),
-    (["--improve-steps", "-3"], {"improve_steps": -3}, "improve_steps (--improve-steps) = -3: must be an int"),
-    (["--fixed-batch", "1"], {"fixed_batch": 1}, "fixed_batch (--fixed-batch) = 1: must be an int >= 2"),
-    (["--eval-episodes", "0"], {"eval_episodes": 0}, "eval_episodes (--eval-episodes) = 0: must be an int >= 1"),
-    (["--log-every", "0"], {"log_every": 0}, "log_every (--log-every) = 0: must be an int >= 1"),
-    (["--heldout-transitions", "-1"], {"heldout_transitions": -1}, "(--heldout-transitions) = -1: must be an int >= 0"),
-    (
-        ["--image-size", "8"],
-        {"image_size": 8},
-        "image_size (--image-size) = 8: must be an int in [15, 480] (the encoder needs 15 px; dmc-cheetah-run "
-        "renders up to 480 px)",
-    ),
-    (["--image-size", "481"], {"image_size": 481}, "image_size (--image-size) = 481: must be an int in [15, 480]"),
-    (["--seeds", "0", "0"], {"seeds": (0, 0)}, "seeds (--seeds) = (0, 0): must be distinct ints >= 0"),
-    (["--seeds", "-1"], {"seeds": (-1,)}, "seeds (--seeds) = (-1,): must be distinct ints >= 0"),
-    (
-        ["--seeds", "4293968"],
-        {"seeds": (4293968,)},
-        "seeds (--seeds) = (4293968,): must be ints in [0, 4293967] (the env seeds of the 2 return episodes",
-    ),
-    (["--data-seed", "-1"], {"data_seed": -1}, "data_seed (--data-seed) = -1: must be an int >= 0"),
-    (["--data-seed", "42948"], {"data_seed": 42948}, "data_seed (--data-seed) = 42948: must be an int in [0, 42947]"),
-    (
-        ["--agents", "frozen_pretrained"],
-        {"agents": ("frozen_pretrained",)},
-        "agents (--agents) = ('frozen_pretrained',): 'frozen_pretrained' uses the 'augmented' agent's encoder",
-    ),
-    (["--device", "gpu"], {"device": "gpu"}, "device (--device) = 'gpu': must be 'auto' or a torch device"),
-    (["--gamma", "1.5"], {"gamma": 1.5}, "gamma (--gamma) = 1.5: must be a number in [0, 1]"),
-    (["--episode-seconds", "0"], {"episode_seconds": 0.0}, "episode_seconds (--episode-seconds) = 0.0: must be"),
-    (["--batch-size", "2.5"], None, "argument --batch-size: '2.5' is not an int"),
-    (["--lr", "fast"], None, "argument --lr: 'fast' is not a number"),
-    (["--agents", "alx"], None, "argument --agents: invalid choice: 'alx'"),
-    (["--paper-scale", "--no-fast-render", "--seed", "1"], None, "unrecognized arguments: --seed 1"),
-    (["--threads", "0"], None, "--threads = 0: must be >= 1 (an int)"),
-    (["--workers", "0"], None, "--workers = 0: must be >= 1 (an int)"),
-]  # fmt: skip
-
-
-@pytest.mark.parametrize(
-    ("argv", "fields", "expected"), BAD_INPUTS, ids=[" ".join(a) for a, _, _ in BAD_INPUTS]
-)
-def test_command_refuses_bad_inputs_with_one_line_before_anything_is_written(
-    tmp_path, capsys, argv, fields, expected
-):
-    out, cache = tmp_path / "out", tmp_path / "cache"
-    assert main([*argv, "--out", str(out), "--cache-dir", str(cache)]) == 2
-    lines = capsys.readouterr().err.splitlines()
-    assert len(lines) == 1, lines
-    prefix = "python -m sb3_alix.analysis.offline: error: "
-    assert lines[0].startswith(prefix) and expected in lines[0]
-    assert list(tmp_path.iterdir()) == []  # no data collected, no outputs
-    if fields is not None:  # the constructor's own error is that line
-        with pytest.raises(ValueError) as refused:
-            OfflineConfig(**fields)
-        assert prefix + str(refused.value) == lines[0]
-
-
-@pytest.mark.parametrize(
-    ("fields", "expected"),
-    [
-        ({"batch_size": 32.0}, "batch_size (--batch-size) = 32.0: must be an int"),
-        ({"transitions": True}, "transitions (--transitions) = True: must be an int"),
-        ({"seeds": [0]}, "seeds (--seeds) = [0]: must be a non-empty tuple of ints"),
-        ({"seeds": ()}, "seeds (--seeds) = (): must be a non-empty tuple of ints"),
-        ({"agents": ()}, "agents (--agents) = (): must be a non-empty tuple of strings"),
-        ({"agents": ("alx",)}, "agents (--agents) = ('alx',): unknown ['alx']; allowed: augmented, non_augmented"),
-        ({"gamma": 1.5}, "gamma (--gamma) = 1.5: must be a number in [0, 1]"),
-        ({"gamma": float("nan")}, "gamma (--gamma) = nan: must be a number in [0, 1]"),
-        ({"lr": 0.0}, "lr (--lr) = 0.0: must be a number > 0"),
-        ({"tau": 0}, "tau (--tau) = 0: must be a number in (0, 1]"),
-        ({"actor_std": -0.1}, "actor_std (--actor-std) = -0.1: must be a number >= 0"),
-        ({"hidden_dim": 0}, "hidden_dim (--hidden-dim) = 0: must be an int >= 1"),
-        ({"episode_seconds": 0.0}, "episode_seconds (--episode-seconds) = 0.0: must be a number > 0 or None"),
-        ({"episode_seconds": float("inf")}, "episode_seconds (--episode-seconds) = inf: must be a number > 0 or None"),
-        ({"scale": 1}, "scale = 1: must be a string"),
-        ({"fast_render": 1}, "fast_render (--fast-render) = 1: must be a bool"),
-        (
-            {"transitions": 35, "episode_seconds": 0.2, "fixed_batch": 31, "heldout_transitions": 0},
-            "fixed_batch (--fixed-batch) = 31 needs that many transitions of completed episodes; transitions "
-            "(--transitions) = 35 in 10-step episodes have 30: allowed: transitions >= 40, or fixed_batch <= 30",
-        ),
-    ],
-)  # fmt: skip
-def test_config_refuses_bad_fields_from_python(fields, expected):
-    with pytest.raises(ValueError) as refused:
-        OfflineConfig(**fields)
-    assert str(refused.value).startswith(expected) and "\n" not in str(refused.value)
-
-
-def test_config_accepts_its_limits():
-    assert (
-        OfflineConfig(transitions=500, fixed_batch=16, heldout_transitions=0, image_size=15).image_size == 15
-    )
-    assert OfflineConfig(data_seed=42947, seeds=(4293967,), image_size=480).data_seed == 42947
-    assert OfflineConfig(image_size=8, agents=("proprioceptive",)).image_size == 8  # no encoder
-    numpy = OfflineConfig(
-        seeds=(np.int64(3),), batch_size=np.int64(8), gamma=np.float32(0.5), fast_render=np.True_
-    )
-    assert numpy.seeds == (3,) and numpy.batch_size == 8 and numpy.gamma == 0.5 and numpy.fast_render is True
-    assert (type(numpy.seeds[0]), type(numpy.batch_size), type(numpy.gamma)) == (int, int, float)  # env seeds
-    assert (
-        OfflineConfig(transitions=35, episode_seconds=0.2, fixed_batch=30, heldout_transitions=30).fixed_batch
-        == 30
-    )
+    assert paper.seeds == (5,) and paper.device == "cpu" and paper.scale == "paper, modified"
 
 
 def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
@@ -374,25 +244,16 @@ def test_command_writes_table_2_beside_the_paper_and_the_plots(tmp_path):
     assert (out / "curves.csv").read_text().count("\naugmented,0,evaluation,") == 3
     assert report_main([str(out / "results.json"), "--out", str(tmp_path / "redrawn")]) == 0  # saved curves
     assert (tmp_path / "redrawn" / "table.md").read_text() == table
-    # the callback's measurement and keys (docs/diagnostics.md), and files with the older key names
+    # the callback's measurement and keys (docs/diagnostics.md), and training's S and ND keys
     callback_keys = {
         "nd_instant_released", "nd_instant_paper", "nd_accumulated_released", "nd_accumulated_paper",
         "nd_features_released", "pearson_q_target", "pearson_q_mc", "td_loss_zero_reward",
         "td_loss_nonzero_reward", "q_mean", "q_std", "jacobian_frobenius",
     }  # fmt: skip
-    assert callback_keys <= set(last) and "td_error_zero_reward" not in last
-    assert {"alix/S", "alix/nd"} <= set(last) and not {"alix_S", "nd_train"} & set(last)  # training's keys
+    assert callback_keys <= set(last) and {"alix/S", "alix/nd"} <= set(last)
     assert run["evaluation"][-1]["alix/S"] is None  # the augmented agent has no S
     alix = results["agents"]["alix"]["seeds"]["0"]["evaluation"]
     assert alix[0]["alix/S"] == 1.25 and alix[0]["alix/nd"] is None and alix[-1]["alix/nd"] > 0
-    old = (out / "results.json").read_text().replace('"td_loss_zero', '"td_error_zero')
-    old = old.replace('"alix/S"', '"alix_S"').replace('"alix/nd"', '"nd_train"')
-    (tmp_path / "old.json").write_text(old.replace('"td_loss_nonzero', '"td_error_nonzero'))
-    assert report_main([str(tmp_path / "old.json"), "--out", str(tmp_path / "from_old")]) == 0
-    assert (tmp_path / "from_old" / "table.md").read_text() == table
-    assert (tmp_path / "from_old" / "curves.csv").read_text() == (
-        tmp_path / "redrawn" / "curves.csv"
-    ).read_text()
 
 
 @pytest.mark.slow

@@ -2,7 +2,6 @@
 capacity, each checkpoint writes only the frames added since the previous one (hard-linking the older
 segments), and a run resumed from one is bitwise equal to the uninterrupted run."""
 
-import hashlib
 import json
 import os
 import pickle
@@ -11,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from equality import assert_equal
+from helpers import ACTIONS, BUFFER_CLASSES, FIELDS, StackedEnvs, assert_same_samples, image_space
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
-from test_buffers import ACTIONS, BUFFER_CLASSES, FIELDS, StackedEnvs, assert_same_samples, image_space
 
 from sb3_alix.buffers import (
     FrameStackNStepReplayBuffer,
@@ -22,10 +21,13 @@ from sb3_alix.buffers import (
 )
 from sb3_alix.layout import list_checkpoints
 from sb3_alix.runs.checkpoints import (
+    FORMAT_VERSION,
+    MANIFEST,
     CheckpointError,
     ResumableCheckpointCallback,
     find_checkpoint,
     restore_checkpoint,
+    save_checkpoint,
 )
 from sb3_alix.td3_alix import TD3ALIX
 
@@ -170,46 +172,24 @@ def test_checkpoints_of_a_1m_buffer_hold_the_stored_frames_and_resume_bitwise(tm
     assert find_checkpoint(tmp_path / "a", fallback=True) == second
 
 
-def test_checkpoint_of_the_format_before_segments_still_resumes(tmp_path):
-    """Format 1 pickled the buffer whole (every array at full capacity, no segment files): it loads as it
-    was, and the next checkpoint writes every stored frame into one segment. Unknown formats are refused."""
-    model, evaluation, checkpoints = build(tmp_path / "a", 1000)
-    model.learn(130, callback=[evaluation, checkpoints])
-    checkpoint = list_checkpoints(tmp_path / "a")[-1]
-    with open(checkpoint / "replay_buffer.pkl", "rb") as file:
-        buffer = pickle.load(file)  # the buffer at step 120
-    old = {k: v for k, v in vars(buffer).items() if k not in ("_added", "frame_segments", "segments_folder")}
-    for segment in checkpoint.glob("frames_*.npy"):
-        segment.unlink()
-    (checkpoint / "replay_buffer.pkl").write_bytes(
-        pickle.dumps(_Whole(type(buffer), {**old, "_staging": None}), protocol=pickle.HIGHEST_PROTOCOL)
-    )
-    manifest = json.loads((checkpoint / "manifest.json").read_text())
-    manifest["format"] = 1
-    manifest["files"] = {
-        p.name: {"bytes": p.stat().st_size, "sha256": hashlib.sha256(p.read_bytes()).hexdigest()}
-        for p in sorted(checkpoint.iterdir())
-        if p.name != "manifest.json"
-    }
-    (checkpoint / "manifest.json").write_text(json.dumps(manifest))
-    evaluation2, checkpoints2 = run_callbacks(tmp_path / "b")
-    resumed, _ = restore_checkpoint(checkpoint, TD3ALIX, training_env(), [evaluation2])
-    assert resumed.replay_buffer._added == 120 and resumed.replay_buffer.frame_segments == ()
-    assert_same_buffer(buffer, resumed.replay_buffer)
-    resumed.learn(250 - 120, callback=[evaluation2, checkpoints2], reset_num_timesteps=False)
-    assert [s.name for s in resumed.replay_buffer.frame_segments] == ["frames_0000000000-0000000240.npy"]
-
-    manifest["format"] = 3
-    (checkpoint / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(CheckpointError, match=r"has format 3; this version reads formats 1, 2$"):
-        find_checkpoint(checkpoint)
-
-
-class _Whole:
-    """Pickles as format 1 did: the buffer's whole ``__dict__`` as its state."""
-
-    def __init__(self, cls, state):
-        self.cls, self.state = cls, state
-
-    def __reduce__(self):
-        return object.__new__, (self.cls,), self.state
+def test_a_checkpoint_of_another_format_is_refused_in_one_line(tmp_path):
+    """Checkpoints are written as format 1 and only format 1 is read: another, or none, is refused in one
+    line naming the checkpoint, its format and the format read, as a checkpoint folder or a run folder."""
+    model, evaluation, _ = build(tmp_path, 1000)
+    checkpoint = save_checkpoint(model, tmp_path / "checkpoints", [evaluation])
+    manifest = json.loads((checkpoint / MANIFEST).read_text())
+    assert manifest["format"] == FORMAT_VERSION == 1
+    for other in (2, 0, "1", None):
+        if other is None:
+            del manifest["format"]
+        else:
+            manifest["format"] = other
+        (checkpoint / MANIFEST).write_text(json.dumps(manifest))
+        line = f"checkpoint {checkpoint} has format {other!r}; this version of sb3_alix reads format 1"
+        for path in (checkpoint, tmp_path):
+            with pytest.raises(CheckpointError) as refused:
+                find_checkpoint(path)
+            assert str(refused.value) == line
+        with pytest.raises(CheckpointError) as refused:
+            restore_checkpoint(checkpoint, TD3ALIX, training_env())
+        assert str(refused.value) == line

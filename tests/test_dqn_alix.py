@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import dqn_env, small_dqn
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
@@ -21,18 +22,7 @@ from sb3_alix.evaluation.atari_scores import (
 )
 from sb3_alix.layers import ALIX
 
-SMALL = dict(buffer_size=1000, learning_starts=50, batch_size=8)
-
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
-
-
-def fixture_env() -> gym.Env:
-    return gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4, random_goal=False)
-
-
-def fixture_model(cls=DQNALIX, seed=0, **kwargs):
-    return cls("CnnPolicy", fixture_env(), seed=seed, **{**SMALL, **kwargs})
 
 
 def test_categorical_projection_hand_worked():
@@ -66,8 +56,8 @@ def test_noisy_linear_resamples_in_train_and_is_mean_in_eval():
 
 
 def test_noisy_acting_and_deterministic_prediction():
-    model = fixture_model()
-    obs, _ = fixture_env().reset(seed=0)
+    model = small_dqn()
+    obs, _ = dqn_env().reset(seed=0)
     heads = [m for m in model.q_net.head.modules() if isinstance(m, NoisyLinear)]
     assert len(heads) == 4  # dueling: two streams of two noisy layers
     greedy = [model.predict(obs, deterministic=True)[0] for _ in range(5)]
@@ -95,7 +85,7 @@ class _FixedQ(nn.Module):
 
 @pytest.mark.parametrize("double_q, expected", [(True, 1.0), (False, 3.0)])
 def test_double_q_target_uses_the_online_argmax(double_q, expected):
-    model = fixture_model(double_q=double_q, distributional=False, noisy=False, prioritized_replay=False)
+    model = small_dqn(double_q=double_q, distributional=False, noisy=False, prioritized_replay=False)
     model.q_net = _FixedQ([0.0, 5.0, 1.0])  # online: argmax 1
     model.q_net_target = _FixedQ([3.0, 1.0, 2.0])  # target: max 3, value at the online argmax 1
     shape = (2, *model.observation_space.shape)
@@ -120,7 +110,7 @@ def test_double_q_target_uses_the_online_argmax(double_q, expected):
 def test_distributional_critic_protocol():
     """C51: outputs are the atom logits at the stored actions, q_values their expectation over the
     support, target_values the projected target's mean, td_losses the cross-entropies."""
-    model = fixture_model()
+    model = small_dqn()
     shape = (3, *model.observation_space.shape)
     observations = th.randint(0, 256, shape, dtype=th.uint8)
     actions = th.tensor([[0], [2], [4]])
@@ -140,7 +130,7 @@ def test_distributional_critic_protocol():
 
 
 def test_n_step_targets_from_the_buffer():
-    model = fixture_model(gamma=0.9, prioritized_replay=False)
+    model = small_dqn(gamma=0.9, prioritized_replay=False)
     model.learn(60)
     buffer = model.replay_buffer
     assert type(buffer) is FrameStackNStepReplayBuffer and buffer.n_steps == 3
@@ -200,27 +190,27 @@ def test_short_real_atari_run_logs_s_nd_and_loss():
 
 
 def test_der_has_no_regularizer_and_epsilon_greedy_variant():
-    der = fixture_model(DER)
+    der = small_dqn(DER)
     assert der.encoder.adaptive_shift is None and not any(isinstance(m, ALIX) for m in der.encoder.modules())
     der.set_logger(configure(None, []))
     der.learn(60)
     assert "alix/S" not in der.logger.name_to_value and "alix/nd" in der.logger.name_to_value
-    plain = fixture_model(noisy=False, distributional=False, dueling=False, exploration_fraction=0.5)
+    plain = small_dqn(noisy=False, distributional=False, dueling=False, exploration_fraction=0.5)
     assert not any(isinstance(m, NoisyLinear) for m in plain.policy.modules())
     plain.learn(100)
     assert plain.exploration_rate < 1.0 and plain.q_net.head(th.zeros(1, 50)).shape == (1, 5)
     with pytest.raises(
         ValueError, match=r"^regularizer = 'none' conflicts with policy_kwargs.encoder_kwargs"
     ):
-        fixture_model(regularizer="none", policy_kwargs=dict(encoder_kwargs=dict(regularizer="alix")))
+        small_dqn(regularizer="none", policy_kwargs=dict(encoder_kwargs=dict(regularizer="alix")))
 
 
 def test_save_load_round_trip(tmp_path):
-    model = fixture_model()
+    model = small_dqn()
     model.learn(80)
     path = tmp_path / "dqn_alix.zip"
     model.save(path)
-    loaded = DQNALIX.load(path, env=fixture_env())
+    loaded = DQNALIX.load(path, env=dqn_env())
     assert loaded.encoder.adaptive_shift.S.item() == model.encoder.adaptive_shift.S.item() != 1.0
     assert loaded.q_net_target.encoder.adaptive_shift is loaded.encoder.adaptive_shift  # one S
     th.testing.assert_close(loaded.policy.state_dict(), model.policy.state_dict())
@@ -228,7 +218,7 @@ def test_save_load_round_trip(tmp_path):
     assert opt_a["param_groups"][0]["eps"] == opt_b["param_groups"][0]["eps"] == 1.5e-4
     for key, state in opt_a["state"].items():
         th.testing.assert_close(opt_b["state"][key]["exp_avg"], state["exp_avg"])
-    obs = np.stack([fixture_env().reset(seed=s)[0] for s in range(4)])
+    obs = np.stack([dqn_env().reset(seed=s)[0] for s in range(4)])
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, True)[0])
     loaded.learn(20, reset_num_timesteps=False)  # training resumes
 
@@ -259,7 +249,7 @@ def test_learns_the_fixture_task(fast_path):
     """pixel-reach-discrete, fixed goal, 4 stacked grayscale frames: uniform random actions score
     10.5 +- 7.5 and the scripted policy 41.6 per 50-step episode; 3000 steps (2500 updates) get > 25,
     in float32, with the fast path and compiled."""
-    model = fixture_model(
+    model = small_dqn(
         gamma=0.9,  # returns up to 10: inside C51's [-10, 10] support
         learning_rate=3e-4,
         buffer_size=10_000,
@@ -269,7 +259,7 @@ def test_learns_the_fixture_task(fast_path):
         **fast_path,
     )
     model.learn(3000)
-    eval_env = fixture_env()
+    eval_env = dqn_env()
     eval_env.reset(seed=100)  # fixed start positions: unseeded, 5 episodes of one model scored 24-31
     mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True, warn=False)
     assert mean_return > 25, mean_return
@@ -277,7 +267,7 @@ def test_learns_the_fixture_task(fast_path):
 
 @pytest.mark.parametrize("interval", [1, 2000])
 def test_target_network_mixes_with_the_online_s(interval):
-    model = fixture_model(target_update_interval=interval)
+    model = small_dqn(target_update_interval=interval)
     model.learn(60)  # 20 updates: S moved, and with 2000 the target was never copied
     online, target = model.encoder, model.q_net_target.encoder
     s = online.adaptive_shift.S
@@ -286,8 +276,3 @@ def test_target_network_mixes_with_the_online_s(interval):
     assert len(radii) == 1 and all(r is s for r in radii)
     if interval == 2000:  # the target's weights are still the initial ones
         assert not th.equal(target.convs[0].weight, online.convs[0].weight)
-    # a file from when the target kept its own (stale) S copy loads the online S into both
-    state = model.policy.state_dict()
-    state["q_net_target.encoder.adaptive_shift.S"] = th.tensor(2.0)
-    model.policy.load_state_dict(state)
-    assert target.adaptive_shift.S is s and s.item() == state["q_net.encoder.adaptive_shift.S"].item() != 2.0

@@ -3,9 +3,7 @@
 :func:`write_outputs` takes the ``results`` dict of :func:`sb3_alix.analysis.offline.run_experiment`
 and writes into one folder ``table.md``, ``results.json``, ``curves.csv``, ``fig2_td_loss.png``,
 ``fig3_q_pearson.png`` and ``fig7_nd.png``. ``python -m sb3_alix.analysis.report RESULTS.json``
-redraws them from a saved ``results.json`` (:func:`load_results` also reads files written before the
-measurement keys became the diagnostics callback's, docs/diagnostics.md, and before S and ND took
-training's keys, :data:`~sb3_alix.common.log_keys.LEGACY_KEYS`).
+redraws them from a saved ``results.json`` (:func:`load_results`).
 """
 
 from __future__ import annotations
@@ -25,7 +23,7 @@ import numpy as np  # noqa: E402
 
 from sb3_alix.analysis.agents import AGENTS  # noqa: E402
 from sb3_alix.commands import option, parse_options, parser_for, run_command  # noqa: E402
-from sb3_alix.common.log_keys import LEGACY_KEYS, SHIFT, alix_key  # noqa: E402
+from sb3_alix.common.log_keys import SHIFT, alix_key  # noqa: E402
 
 # The paper's setting for each entry of the scale table (section 3.2, appendix B.1 and B.3).
 PAPER_SCALE_TEXT = {
@@ -55,23 +53,9 @@ SCALE_ROWS = {
 PAPER_JACOBIAN_RATIO = 2.85  # non-augmented / augmented encoder Jacobian norm (section 3.3)
 
 
-# keys of results.json files written before the offline experiment shared the callback's measurement
-RENAMED_KEYS = {
-    "td_error_zero_reward": "td_loss_zero_reward",
-    "td_error_nonzero_reward": "td_loss_nonzero_reward",
-}
-
-
 def load_results(path: Path | str) -> dict:
-    """A saved ``results.json``, its older key names (:data:`RENAMED_KEYS`, :data:`LEGACY_KEYS`, also
-    ``heldout_``) renamed."""
-    results = json.loads(Path(path).read_text())
-    older = {**RENAMED_KEYS, **LEGACY_KEYS}
-    renamed = {**older, **{f"heldout_{old}": f"heldout_{new}" for old, new in older.items()}}
-    for agent in results["agents"].values():
-        for run in agent["seeds"].values():
-            run["evaluation"] = [{renamed.get(k, k): v for k, v in row.items()} for row in run["evaluation"]]
-    return results
+    """A saved ``results.json`` (:func:`write_outputs`)."""
+    return json.loads(Path(path).read_text())
 
 
 def seed_runs(results: dict, name: str) -> list[dict]:

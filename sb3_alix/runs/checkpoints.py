@@ -17,7 +17,8 @@ A checkpoint is a folder ``<run>/checkpoints/step_<agent steps, 10 digits>/`` (p
   segments that still hold stored frames (a segment's disk space goes with the last checkpoint linking it);
 * ``run_state.pkl``: the RNG states (global and the action space's, which ``load`` reseeds), the env
   snapshots of the training and evaluation envs, the callbacks' counters and evaluation history;
-* ``manifest.json``, written last: the step and each file's size and SHA-256.
+* ``manifest.json``, written last: the format (:data:`FORMAT_VERSION`), the step and each file's size and
+  SHA-256.
 
 It is written to a hidden sibling folder and renamed into place, so a crash leaves either the whole
 checkpoint or none of it; only the newest ``keep`` are kept. :func:`find_checkpoint` checks every file
@@ -48,8 +49,7 @@ from sb3_alix.envs.snapshots import env_snapshot, restore_env
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 from sb3_alix.saving import fsync
 
-FORMAT_VERSION = 2  # 1: the replay buffer pickled whole (still read)
-READ_FORMATS = (1, 2)
+FORMAT_VERSION = 1  # the manifest's "format"; this version reads only it (docs/checkpoints.md)
 MANIFEST = "manifest.json"
 # what EvalCallback keeps between evaluations (its schedule runs on n_calls)
 EVAL_CALLBACK_STATE = (
@@ -87,10 +87,10 @@ def read_manifest(checkpoint: str | Path) -> dict[str, Any]:
         ) from error
     except (ValueError, KeyError, TypeError, AttributeError) as error:
         raise CheckpointError(f"checkpoint file {manifest_path} is corrupted: {error}") from error
-    if manifest.get("format") not in READ_FORMATS:
+    if manifest.get("format") != FORMAT_VERSION:
         raise CheckpointError(
-            f"checkpoint {checkpoint} has format {manifest.get('format')!r}; this version reads formats "
-            f"{', '.join(map(str, READ_FORMATS))}"
+            f"checkpoint {checkpoint} has format {manifest.get('format')!r}; this version of sb3_alix "
+            f"reads format {FORMAT_VERSION}"
         )
     return manifest
 
@@ -273,8 +273,7 @@ def set_rng_state(model: BaseAlgorithm, state: dict[str, Any]) -> None:
     random.setstate(state["python"])
     np.random.set_state(state["numpy"])
     th.set_rng_state(state["torch"])
-    if "action_space" in state:  # older checkpoints: the action space stays as load seeded it
-        model.action_space.np_random.bit_generator.state = state["action_space"]
+    model.action_space.np_random.bit_generator.state = state["action_space"]
     if "cuda" in state and th.cuda.is_available():
         th.cuda.set_rng_state_all(state["cuda"])
 
