@@ -47,11 +47,12 @@ closed by marking its last stored transition truncated, so its targets bootstrap
 ``next_obs`` and never run into the next episode.
 
 Saving: a pickle holds what the buffer holds, the slot rows and per-slot arrays up to :meth:`size` and the
-start ring's rows in use, rebuilt to the full capacity on load. A checkpoint (:mod:`sb3_alix.runs.checkpoints`) pickles it without its frames
-(:class:`SegmentedPickle`): they go to segment files (:class:`FrameSegment`), each of the frames added
-since the previous one (:meth:`write_segment`); a segment stays needed while a stored transition may read
-a frame in it (:meth:`live_segments`), and loading applies them oldest first, later ones overwriting
-reused rows (start-ring rows that no stored transition reads may then differ from the original's).
+start ring's rows in use, rebuilt to the full capacity on load. A checkpoint
+(:mod:`sb3_alix.runs.checkpoints`) pickles it without its frames (:class:`SegmentedPickle`): they go to
+segment files (:class:`FrameSegment`), each of the frames added since the previous one
+(:meth:`write_segment`); a segment stays needed while a stored transition may read a frame in it
+(:meth:`live_segments`), and loading applies them oldest first, later ones overwriting reused rows
+(start-ring rows that no stored transition reads may then differ from the original's).
 
 On a CUDA device the sampled batch is built in pinned (page-locked) host memory, the stacks gathered
 straight into it, and copied to the device without blocking the host (:class:`PinnedStaging`); on the
@@ -76,7 +77,7 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_alix.checks import BadArgument, is_bool, is_int, is_number, require
+from sb3_alix.checks import BadArgument, check_bool, check_int, check_number, require
 
 _SEGMENTS_FOLDER: ContextVar[Path | None] = ContextVar("segments_folder", default=None)
 REDRAW_ROUNDS = 8  # rejection rounds of sample() before it draws from the exact sampleable set
@@ -234,27 +235,16 @@ class FrameStackNStepReplayBuffer(ReplayBuffer):
     ) -> None:
         """The constructor's checks (before anything is built): frames are stored once (no
         ``optimize_memory_usage``); every env keeps more slots than ``frame_stack``."""
-        for name, value in {"buffer_size": buffer_size, "n_envs": n_envs, "n_steps": n_steps}.items():
-            require(is_int(value) and value >= 1, name, value, "an int >= 1")
-        require(is_int(frame_stack) and frame_stack >= 1, "frame_stack", frame_stack, "an int >= 1")
-        require(
-            is_int(min_episode_length) and min_episode_length >= 1,
-            "min_episode_length",
-            min_episode_length,
-            "an int >= 1",
-        )
-        require(is_number(gamma) and 0 <= gamma <= 1, "gamma", gamma, "a number in [0, 1]")
-        require(
-            optimize_memory_usage is False,
-            "optimize_memory_usage",
-            optimize_memory_usage,
-            f"False ({cls.__name__} stores each frame once)",
-        )
-        for name, flag in {
-            "handle_timeout_termination": handle_timeout_termination,
-            "tail_windows": tail_windows,
-        }.items():
-            require(is_bool(flag), name, flag, "a bool (True/False)")
+        check_int("buffer_size", buffer_size, 1)
+        check_int("n_envs", n_envs, 1)
+        check_int("n_steps", n_steps, 1)
+        check_int("frame_stack", frame_stack, 1)
+        check_int("min_episode_length", min_episode_length, 1)
+        check_number("gamma", gamma, 0, 1)
+        once = f"False ({cls.__name__} stores each frame once)"
+        require(optimize_memory_usage is False, "optimize_memory_usage", optimize_memory_usage, once)
+        check_bool("handle_timeout_termination", handle_timeout_termination)
+        check_bool("tail_windows", tail_windows)
         slots = max(buffer_size // n_envs, 1)
         require(
             slots > frame_stack,
@@ -823,9 +813,9 @@ class PrioritizedFrameStackNStepReplayBuffer(FrameStackNStepReplayBuffer):
 
     @staticmethod
     def check_priorities(alpha: float, beta: float, priority_eps: float) -> None:
-        require(is_number(alpha) and alpha >= 0, "alpha", alpha, "a number >= 0")
-        require(is_number(beta) and 0 <= beta <= 1, "beta", beta, "a number in [0, 1]")
-        require(is_number(priority_eps) and priority_eps > 0, "priority_eps", priority_eps, "a number > 0")
+        check_number("alpha", alpha, 0)
+        check_number("beta", beta, 0, 1)
+        check_number("priority_eps", priority_eps, above=0)
 
     @property
     def nbytes(self) -> int:

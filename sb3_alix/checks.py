@@ -2,6 +2,7 @@
 
 Every class and command of the package checks what it consumes, where it consumes it, in plain code::
 
+    check_int("batch_size", batch_size, 1, buffer_size)  # or, for any condition:
     require(is_int(batch_size) and batch_size >= 1, "batch_size", batch_size, "an int >= 1")
 
 A refusal is a :class:`BadArgument`, a ``ValueError`` whose fields name the parameter, the value and
@@ -20,7 +21,20 @@ import numbers
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
-__all__ = ["MAX_SEED", "BadArgument", "check_kwargs", "is_bool", "is_int", "is_number", "nested", "require"]
+__all__ = [
+    "MAX_SEED",
+    "BadArgument",
+    "check_bool",
+    "check_choice",
+    "check_int",
+    "check_kwargs",
+    "check_number",
+    "is_bool",
+    "is_int",
+    "is_number",
+    "nested",
+    "require",
+]
 
 MAX_SEED = 2**32 - 1  # the largest seed numpy takes
 
@@ -62,6 +76,45 @@ def is_number(value: Any) -> bool:
 def is_bool(value: Any) -> bool:
     """``True`` or ``False`` (numpy's included)."""
     return isinstance(value, bool) or type(value).__name__ == "bool_"
+
+
+def check_int(
+    name: str, value: Any, low: int | None = None, high: int | None = None, none: bool = False
+) -> None:
+    """``value``: an int in ``[low, high]`` (a bound ``None``: open), or ``None`` where ``none``."""
+    ok = is_int(value) and (low is None or value >= low) and (high is None or value <= high)
+    require(ok or (none and value is None), name, value, _within("an int", low, high, none))
+
+
+def check_number(
+    name: str, value: Any, low: float | None = None, high: float | None = None, above: float | None = None
+) -> None:
+    """``value``: a real number in ``[low, high]``, or above ``above`` (a bound ``None``: open)."""
+    ok = is_number(value) and (low is None or value >= low) and (high is None or value <= high)
+    require(ok and (above is None or value > above), name, value, _within("a number", low, high, above=above))
+
+
+def check_bool(name: str, value: Any) -> None:
+    require(is_bool(value), name, value, "a bool (True/False)")
+
+
+def check_choice(name: str, value: Any, choices: Any, none: bool = False) -> None:
+    """``value``: one of ``choices`` (strings), or ``None`` where ``none``."""
+    listed = ", ".join(map(repr, choices)) + (" or None" if none else "")
+    require(value in choices or (none and value is None), name, value, f"one of {listed}")
+
+
+def _within(kind: str, low: Any, high: Any, none: bool = False, above: Any = None) -> str:
+    """``an int >= 1``, ``a number in [0, 1]``, ``a number in (0, 1]``, ``a number > 0``, ``... or None``."""
+    if above is not None:
+        text = f"{kind} in ({above}, {high}]" if high is not None else f"{kind} > {above}"
+    elif low is not None and high is not None:
+        text = f"{kind} in [{low}, {high}]"
+    elif low is not None or high is not None:
+        text = f"{kind} >= {low}" if low is not None else f"{kind} <= {high}"
+    else:
+        text = kind
+    return f"{text}, or None" if none else text
 
 
 @contextlib.contextmanager

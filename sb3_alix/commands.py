@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from sb3_alix.checks import require
+from sb3_alix.checks import check_choice, check_int, check_number
 
 Options = TypeVar("Options")
 
@@ -196,24 +196,17 @@ def check_options(options: type, values: dict[str, Any]) -> None:
         if spec.convert is not None:
             continue  # its converter read and checked the text
         for value in values[field.name] if several else (values[field.name],):
-            _check_value(flags_of(field)[-1], value, spec)
+            _check_value(flags_of(field)[-1], value, spec, kind)
 
 
-def _check_value(flag: str, value: Any, spec: OptionSpec) -> None:
+def _check_value(flag: str, value: Any, spec: OptionSpec, kind: Any) -> None:
     """A number within the option's limits, a string among its choices."""
     if spec.choices is not None:
-        require(value in spec.choices, flag, value, f"one of {', '.join(map(repr, spec.choices))}")
-    limits = {">=": spec.at_least, "<=": spec.at_most, ">": spec.above}
-    allowed = " and ".join(f"{sign} {_number(limit)}" for sign, limit in limits.items() if limit is not None)
-    if allowed:
-        ok = (spec.at_least is None or value >= spec.at_least) and (
-            spec.at_most is None or value <= spec.at_most
-        )
-        require(ok and (spec.above is None or value > spec.above), flag, value, allowed)
-
-
-def _number(limit: float) -> str:
-    return str(int(limit)) if float(limit).is_integer() else f"{limit:g}"
+        check_choice(flag, value, spec.choices)
+    elif kind is int:
+        check_int(flag, value, spec.at_least, spec.at_most)
+    elif kind is float:
+        check_number(flag, value, spec.at_least, spec.at_most, spec.above)
 
 
 def parse_options(

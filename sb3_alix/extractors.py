@@ -27,7 +27,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_alix.checks import BadArgument, check_kwargs, is_bool, is_int, require
+from sb3_alix.checks import BadArgument, check_bool, check_choice, check_int, check_kwargs, require
 from sb3_alix.fast_path import PRECISIONS, autocast, memory_format
 from sb3_alix.layers import (
     ALIX,
@@ -233,28 +233,19 @@ class ALIXCnn(BaseFeaturesExtractor):
     ) -> None:
         """The constructor's checks of its options (before anything is built; a front end calls them
         on kwargs with :func:`~sb3_alix.checks.check_kwargs`)."""
-        require(is_int(features_dim) and features_dim >= 1, "features_dim", features_dim, "an int >= 1")
-        require(arch in ARCHITECTURES, "arch", arch, f"one of {', '.join(map(repr, ARCHITECTURES))}")
-        require(
-            regularizer in REGULARIZERS,
-            "regularizer",
-            regularizer,
-            f"one of {', '.join(map(repr, REGULARIZERS))}",
-        )
-        require(alix_layers in (None, "all", "last"), "alix_layers", alix_layers, "'all', 'last' or None")
+        check_int("features_dim", features_dim, 1)
+        check_choice("arch", arch, ARCHITECTURES)
+        check_choice("regularizer", regularizer, REGULARIZERS)
+        check_choice("alix_layers", alix_layers, ("all", "last"), none=True)
         numbers = recipe(preset, arch)
-        flags = {
-            "per_sample": per_sample,
-            "projection": projection,
-            "normalized_image": normalized_image,
-            "channels_last": channels_last,
-            "dual_step_in_backward": dual_step_in_backward,
-        }
-        for name, flag in flags.items():
-            require(is_bool(flag), name, flag, "a bool (True/False)")
+        check_bool("per_sample", per_sample)
+        check_bool("projection", projection)
+        check_bool("normalized_image", normalized_image)
+        check_bool("channels_last", channels_last)
+        check_bool("dual_step_in_backward", dual_step_in_backward)
         check_radius("lix_shift", lix_shift)
         check_pad("shift_pad", shift_pad)
-        require(precision in PRECISIONS, "precision", precision, f"one of {', '.join(map(repr, PRECISIONS))}")
+        check_choice("precision", precision, PRECISIONS)
         adaptive = regularizer in ("alix", "adaptive_shift")
         require(
             adaptive_shift is None or (isinstance(adaptive_shift, AdaptiveShift) and adaptive),

@@ -35,7 +35,7 @@ import torch as th
 import torch.nn.functional as F
 from torch import nn
 
-from sb3_alix.checks import is_int, is_number, require
+from sb3_alix.checks import check_int, check_number, is_number, require
 
 __all__ = [
     "ALIX",
@@ -320,12 +320,12 @@ def sample_shifts(
 
 def check_radius(name: str, radius: float) -> None:
     """A fixed LIX radius (``LIX``'s ``radius``, ``ALIXCnn``'s ``lix_shift``)."""
-    require(is_number(radius) and radius >= 0, name, radius, "a number >= 0 (pixels)")
+    check_number(name, radius, 0)
 
 
 def check_pad(name: str, pad: int) -> None:
     """The pad of the image shifts (``RandomShift``'s ``pad``, ``ALIXCnn``'s ``shift_pad``)."""
-    require(is_int(pad) and pad >= 0, name, pad, "an int >= 0 (pixels)")
+    check_int(name, pad, 0)
 
 
 class _TrainOnlyRegularizer(nn.Module):
@@ -521,7 +521,7 @@ class AdaptiveShift(nn.Module):
         max_shift: float,
     ) -> None:
         """The constructor's checks (before anything is built)."""
-        require(is_number(max_shift) and max_shift >= 0, "max_shift", max_shift, "a number >= 0 (pixels)")
+        check_number("max_shift", max_shift, 0)
         require(
             is_number(min_shift) and 0 <= min_shift <= max_shift,
             "min_shift",
@@ -534,8 +534,8 @@ class AdaptiveShift(nn.Module):
             initial_shift,
             f"a number in [min_shift, max_shift] = [{min_shift}, {max_shift}] (pixels)",
         )
-        require(is_number(nd_target) and nd_target >= 0, "nd_target", nd_target, "a number >= 0 (ND is)")
-        require(is_number(lr) and lr > 0, "lr", lr, "a number > 0")
+        check_number("nd_target", nd_target, 0)
+        check_number("lr", lr, above=0)
         require(
             isinstance(betas, tuple | list)
             and len(betas) == 2
@@ -544,7 +544,7 @@ class AdaptiveShift(nn.Module):
             betas,
             "a pair of numbers in [0, 1)",
         )
-        require(is_number(eps) and eps > 0, "eps", eps, "a number > 0")
+        check_number("eps", eps, above=0)
 
     def compile_step(self, **compile_kwargs) -> None:
         """Take :meth:`dual_step` with ``torch.compile(**compile_kwargs)`` of the same step."""
@@ -615,7 +615,7 @@ class NDProbe(nn.Module):
 
     def __init__(self, shift: AdaptiveShift | None = None, log_every: int = 1) -> None:
         super().__init__()
-        require(is_int(log_every) and log_every >= 1, "log_every", log_every, "an int >= 1")
+        check_int("log_every", log_every, 1)
         # not a submodule: the owner of ``shift`` registers it once (see ALIX)
         object.__setattr__(self, "shift", shift)
         self.log_every = log_every

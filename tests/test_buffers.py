@@ -1,16 +1,23 @@
 """FrameStackNStepReplayBuffer against a brute-force reference, SB3's own buffers and SB3 algorithms."""
 
-import contextlib
 import math
 import pickle
-import signal
 from collections import namedtuple
-from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import (
+    ACTIONS,
+    BUFFER_CLASSES,
+    FIELDS,
+    FakeVecNormalize,
+    StackedEnvs,
+    assert_same_samples,
+    image_space,
+    time_limit,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3 import DQN, SAC
@@ -23,71 +30,6 @@ from sb3_alix.buffers import (
     PinnedStaging,
     PrioritizedFrameStackNStepReplayBuffer,
 )
-
-ACTIONS = gym.spaces.Box(-1, 1, (2,), np.float32)
-FIELDS = ("observations", "actions", "next_observations", "dones", "rewards")
-
-
-@contextlib.contextmanager
-def time_limit(seconds: int) -> Iterator[None]:
-    """Raise ``TimeoutError`` inside the block once it has run ``seconds`` (a hang in a Python loop then
-    fails the test instead of stalling the suite)."""
-
-    def expire(signum, frame):
-        raise TimeoutError(f"still running after {seconds} s")
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, previous)
-
-
-def image_space(k: int, c: int, hw: int = 3) -> gym.spaces.Box:
-    return gym.spaces.Box(0, 255, (k * c, hw, hw), np.uint8)
-
-
-class StackedEnvs:
-    """``n_envs`` independent envs producing what SB3 passes to ``add``: repeat-padded frame stacks of random
-    frames, random episode lengths, each episode ending terminated or truncated; with ``p_interrupt`` an
-    episode is sometimes abandoned without ``done`` (as when ``learn()`` resets the env)."""
-
-    def __init__(self, rng, n_envs, k, c, max_len, hw=3, p_interrupt=0.0):
-        self.rng, self.n_envs, self.k, self.c = rng, n_envs, k, c
-        self.max_len, self.hw, self.p_interrupt = max_len, hw, p_interrupt
-        self.stacks = np.zeros((n_envs, k * c, hw, hw), np.uint8)
-        self.t = np.zeros(n_envs, int)
-        self.length = np.zeros(n_envs, int)
-        self.truncates = np.zeros(n_envs, bool)
-        for e in range(n_envs):
-            self._new_episode(e)
-
-    def _frames(self, n):
-        return self.rng.integers(0, 256, (n, self.c, self.hw, self.hw), dtype=np.uint8)
-
-    def _new_episode(self, e):
-        self.stacks[e] = np.concatenate([self._frames(1)[0]] * self.k)
-        self.t[e] = 0
-        self.length[e] = self.rng.integers(1, self.max_len + 1)
-        self.truncates[e] = self.rng.random() < 0.5
-
-    def step(self):
-        interrupted = (self.rng.random(self.n_envs) < self.p_interrupt) & (self.t > 0)
-        for e in np.flatnonzero(interrupted):
-            self._new_episode(e)
-        obs = self.stacks.copy()
-        next_obs = np.concatenate([obs[:, self.c :], self._frames(self.n_envs)], axis=1)
-        action = self.rng.uniform(-1, 1, (self.n_envs, 2)).astype(np.float32)
-        reward = self.rng.standard_normal(self.n_envs).astype(np.float32)
-        self.t += 1
-        done = self.t >= self.length
-        infos = [{"TimeLimit.truncated": bool(d and tr)} for d, tr in zip(done, self.truncates, strict=True)]
-        self.stacks = next_obs.copy()
-        for e in np.flatnonzero(done):
-            self._new_episode(e)
-        return (obs, next_obs, action, reward, done, infos), interrupted
 
 
 class NaiveBuffer:
@@ -258,13 +200,6 @@ def fill_with_sb3(n_steps, n_envs=3, size=30, n_adds=20, seed=0):
     return ours, sb3
 
 
-def assert_same_samples(a, b, fields):
-    for field in fields:
-        x, y = getattr(a, field), getattr(b, field)
-        assert x.dtype == y.dtype and x.shape == y.shape, field
-        assert th.equal(x, y), field
-
-
 @pytest.mark.parametrize("n_steps", [1, 3])
 def test_sample_equals_sb3_before_wrap_same_seed(n_steps):
     ours, sb3 = fill_with_sb3(n_steps, n_adds=25)
@@ -419,9 +354,6 @@ def test_interrupted_episode_is_truncated_not_merged():
     np.testing.assert_array_equal(s.next_observations.numpy()[:, :, 0, 0], [[1, 2, 3]] * 2)
 
 
-BUFFER_CLASSES = [FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer]
-
-
 @pytest.mark.parametrize("cls", BUFFER_CLASSES)
 def test_sample_with_no_sampleable_window_raises_promptly(cls):
     """Stored transitions but no 3-step window (a loaded model's fresh buffer): ValueError, not a hang."""
@@ -527,18 +459,6 @@ def test_add_rejects_zero_padding_and_unshifted_stacks():
         buf.add(reset, reset[:, ::-1] + 1, *args)
 
 
-class FakeVecNormalize:
-    """The two methods the buffers call on a ``VecNormalize``."""
-
-    @staticmethod
-    def normalize_obs(obs):
-        return obs.astype(np.float32) / 255.0
-
-    @staticmethod
-    def normalize_reward(reward):
-        return reward * 2.0
-
-
 def test_vec_normalize_env_is_applied():
     ours, _ = fill_with_sb3(3, n_adds=25)
     np.random.seed(3)
@@ -584,24 +504,33 @@ def test_too_large_buffer_raises_before_allocating(monkeypatch):
 
 
 @pytest.mark.parametrize(
-    "kwargs,match",
+    "kwargs,name,allowed",
     [
-        (dict(observation_space=gym.spaces.Box(0, 1, (9, 4, 4), np.float32)), "uint8 Box"),
-        (dict(observation_space=gym.spaces.Box(0, 255, (36,), np.uint8)), "3-D uint8 Box"),
-        (dict(observation_space=gym.spaces.Box(0, 255, (8, 4, 4), np.uint8)), r"channels 8 .*frame_stack=3"),
-        (dict(optimize_memory_usage=True), "optimize_memory_usage = True: must be False"),
-        (dict(frame_stack=0), "frame_stack = 0: must be >= 1"),
-        (dict(n_steps=0), "n_steps = 0: must be >= 1"),
-        (dict(gamma=1.5), r"gamma = 1.5: must be in \[0, 1\]"),
-        (dict(min_episode_length=0), "min_episode_length = 0: must be >= 1"),
-        (dict(buffer_size=6, n_envs=2), "buffer_size = 6: gives 3 slots per env"),
-        (dict(tail_windows=1), "tail_windows = 1: must be a bool"),
+        (
+            dict(observation_space=gym.spaces.Box(0, 1, (9, 4, 4), np.float32)),
+            "observation_space",
+            "uint8 Box",
+        ),
+        (
+            dict(observation_space=gym.spaces.Box(0, 255, (36,), np.uint8)),
+            "observation_space",
+            "3-D uint8 Box",
+        ),
+        (dict(observation_space=gym.spaces.Box(0, 255, (8, 4, 4), np.uint8)), "frame_stack", "8 channels"),
+        (dict(optimize_memory_usage=True), "optimize_memory_usage", "False"),
+        (dict(frame_stack=0), "frame_stack", ">= 1"),
+        (dict(n_steps=0), "n_steps", ">= 1"),
+        (dict(gamma=1.5), "gamma", "[0, 1]"),
+        (dict(min_episode_length=0), "min_episode_length", ">= 1"),
+        (dict(buffer_size=6, n_envs=2), "buffer_size", ">= 8"),
+        (dict(tail_windows=1), "tail_windows", "a bool"),
     ],
 )
-def test_bad_arguments_raise(kwargs, match):
+def test_bad_arguments_raise(kwargs, name, allowed):
     args = dict(buffer_size=100, observation_space=image_space(3, 3, 4), action_space=ACTIONS, device="cpu")
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError) as refused:
         FrameStackNStepReplayBuffer(**{**args, **kwargs})
+    assert refused.value.name == name and allowed in refused.value.allowed, refused.value
 
 
 def test_pickle_round_trip_identical_samples():
@@ -668,18 +597,6 @@ def test_pickle_holds_the_stored_rows_and_samples_bitwise_as_the_original(cls, n
         )
 
 
-def test_buffer_pickled_whole_still_loads():
-    """A buffer pickled before pickles held only the stored rows: every array at full capacity."""
-    buf, _ = filled(FrameStackNStepReplayBuffer, 2, 60)
-    whole = {**vars(buf), "_staging": None}
-    copy = FrameStackNStepReplayBuffer.__new__(FrameStackNStepReplayBuffer)
-    copy.__setstate__(pickle.loads(pickle.dumps(whole)))
-    np.random.seed(0)
-    a = buf.sample(64)
-    np.random.seed(0)
-    assert_same_samples(a, copy.sample(64), FIELDS + ("discounts",))
-
-
 def test_cpu_batches_share_the_sampled_arrays():
     """On the CPU no staging: each batch entry is the sampled numpy array itself (SB3's ``to_torch(copy=False)``)."""
     ours, _ = fill_with_sb3(3, n_adds=25)
@@ -721,8 +638,6 @@ def test_staging_follows_the_device_and_is_left_out_of_pickles():
     assert ours.staging is not staging and ours.staging.device == th.device("cuda", 1)
     copy = pickle.loads(pickle.dumps(ours))
     assert copy.__dict__["_staging"] is None and copy.staging.device == th.device("cuda", 1)
-    del copy.__dict__["_staging"]  # as in a buffer pickled before the staging existed
-    assert copy.staging.device == th.device("cuda", 1)
     ours.device = copy.device = th.device("cpu")
     assert ours.staging is None and copy.staging is None
 

@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from test_install import installed  # noqa: F401  (the wheel in a fresh venv)
+from helpers import AGENT_TINY
 
 import sb3_alix  # noqa: F401  (env ids)
 from sb3_alix.algorithms import ALGORITHMS
@@ -26,9 +26,6 @@ from sb3_alix.runs import enjoy, record_video
 from sb3_alix.runs.zoo import zoo_help
 from sb3_alix.td3_alix import TD3ALIX
 
-TINY = dict(
-    buffer_size=200, learning_starts=24, batch_size=8, policy_kwargs=dict(features_dim=16, hidden_dim=32)
-)
 WATCHED = {"td3_alix": "dmc-cheetah-run", "dqn_alix": "atari100k-pong"}
 
 
@@ -37,7 +34,7 @@ def saved_run(log_folder: Path, algo: str, env_id: str, steps: int = 32) -> Path
     model: ``<f>/<algo>/<env>_1/<env>.zip``."""
     torch.manual_seed(0)
     env = gym.make(env_id)
-    model = ALGORITHMS[algo]("CnnPolicy", env, seed=0, **TINY)
+    model = ALGORITHMS[algo]("CnnPolicy", env, seed=0, **AGENT_TINY)
     if steps:
         model.learn(steps)
     run = log_folder / algo / f"{env_id}_1"
@@ -63,7 +60,7 @@ def test_record_video_and_enjoy_a_saved_model(algo, tmp_path, monkeypatch, capsy
     env_id = WATCHED[algo]
     monkeypatch.chdir(tmp_path)
     run = saved_run(Path("logs"), algo, env_id)
-    steps = 20  # MoviePy writes int(n_frames / fps * fps) frames: 13 frames at 50 fps would lose one
+    steps = 13  # 14 frames at 50 fps: SB3's MoviePy clip alone wrote 13 (record_video.EveryFrameRecorder)
     assert record_video.main(["--algo", algo, "--env", env_id, "-n", str(steps)]) == 0
     video = run / "videos" / f"final-model-{algo}-{env_id}-step-0-to-step-{steps}.mp4"
     assert video.is_file() and video.stat().st_size > 1000
@@ -207,7 +204,7 @@ def test_the_zip_rl_zoo3_would_load_is_the_one_checked(load, chosen, tmp_path, c
     run = saved_run(tmp_path, "td3_alix", "pixel-reach", steps=0)
     for name in ("best_model.zip", "rl_model_4_steps.zip", "rl_model_8_steps.zip"):
         (run / name).write_bytes((run / "pixel-reach.zip").read_bytes())
-    RenamedTD3ALIX("CnnPolicy", "pixel-reach", seed=0, **TINY).save(run / chosen)
+    RenamedTD3ALIX("CnnPolicy", "pixel-reach", seed=0, **AGENT_TINY).save(run / chosen)
     argv = [
         "--algo",
         "td3_alix",
@@ -237,8 +234,9 @@ def test_the_model_options_are_rl_zoo3s(command):
     assert flags <= zoo, flags - zoo
 
 
-def test_console_scripts(installed):  # noqa: F811
-    """``sb3-alix-enjoy`` and ``sb3-alix-record-video`` of a wheel install are the commands."""
+def test_console_scripts(installed):
+    """``sb3-alix-enjoy`` and ``sb3-alix-record-video`` of a wheel install (tests/conftest.py) are the
+    commands."""
     venv, env = installed
     for script, prog in (("sb3-alix-enjoy", enjoy.PROG), ("sb3-alix-record-video", record_video.PROG)):
         result = subprocess.run(

@@ -10,16 +10,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from helpers import AGENT_TINY
 
 from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.dqn_alix import DQNALIX
 from sb3_alix.td3_alix import TD3ALIX, TD3NoAug
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
-
-TINY = dict(
-    buffer_size=200, learning_starts=24, batch_size=8, policy_kwargs=dict(features_dim=16, hidden_dim=32)
-)
 
 
 def fixture_env(cls: type) -> gym.Env:
@@ -35,7 +32,7 @@ def test_a_model_whose_replay_does_not_fit_in_memory_loads_and_acts(cls, tmp_pat
     env (rl-zoo3's enjoy) and with one (its record_video) and acts as the saved one; its replay buffer
     is built, with the saved buffer_size, only when it is first used."""
     env = fixture_env(cls)
-    model = cls("CnnPolicy", env, seed=0, **TINY)
+    model = cls("CnnPolicy", env, seed=0, **AGENT_TINY)
     model.buffer_size = 10**12
     model.save(tmp_path / "model.zip")
     obs, _ = env.reset(seed=1)
@@ -51,7 +48,8 @@ def test_a_model_whose_replay_does_not_fit_in_memory_loads_and_acts(cls, tmp_pat
 
 @pytest.mark.parametrize("cls", [TD3ALIX, DQNALIX])
 def test_a_model_loaded_to_act_then_trains_with_its_saved_buffer_size(cls, tmp_path):
-    cls("CnnPolicy", fixture_env(cls), seed=0, **{**TINY, "buffer_size": 300}).save(tmp_path / "model.zip")
+    model = cls("CnnPolicy", fixture_env(cls), seed=0, **{**AGENT_TINY, "buffer_size": 300})
+    model.save(tmp_path / "model.zip")
     loaded = cls.load(tmp_path / "model.zip")
     loaded.set_env(fixture_env(cls))
     loaded.learn(40)
@@ -62,14 +60,14 @@ def test_a_model_loaded_to_act_then_trains_with_its_saved_buffer_size(cls, tmp_p
 def test_a_new_model_builds_its_replay_with_itself():
     """A model's constructor still builds (and so checks) its replay buffer."""
     with pytest.raises(MemoryError, match=r"\(buffer_size=1000000000000, "):
-        TD3ALIX("CnnPolicy", fixture_env(TD3ALIX), **{**TINY, "buffer_size": 10**12})
+        TD3ALIX("CnnPolicy", fixture_env(TD3ALIX), **{**AGENT_TINY, "buffer_size": 10**12})
 
 
 def test_each_class_loads_its_own_zips_and_refuses_the_others(tmp_path):
     paths = {}
     for key, cls in ALGORITHMS.items():
         paths[cls] = tmp_path / f"{key}.zip"
-        cls("CnnPolicy", fixture_env(cls), seed=0, **TINY).save(paths[cls])
+        cls("CnnPolicy", fixture_env(cls), seed=0, **AGENT_TINY).save(paths[cls])
     for saver, path in paths.items():
         for cls in ALGORITHMS.values():
             if cls is saver:
@@ -86,7 +84,7 @@ def test_the_zip_names_its_class_whatever_the_regularizer(tmp_path):
     """A td3_noaug run with A-LIX switched on (``-params regularizer:"'alix'"``) is TD3NoAug's, not
     TD3ALIX's (their saved data differ in nothing else); from a file object too."""
     file = io.BytesIO()
-    TD3NoAug("CnnPolicy", fixture_env(TD3NoAug), seed=0, regularizer="alix", **TINY).save(file)
+    TD3NoAug("CnnPolicy", fixture_env(TD3NoAug), seed=0, regularizer="alix", **AGENT_TINY).save(file)
     file.seek(0)
     with pytest.raises(ValueError, match="^<_io.BytesIO object at .*> was saved by TD3NoAug, not by TD3ALIX"):
         TD3ALIX.load(file)
@@ -96,13 +94,13 @@ def test_the_zip_names_its_class_whatever_the_regularizer(tmp_path):
 
 
 def test_zips_not_of_our_classes_are_refused_in_one_line(tmp_path):
-    """A zip without ``saved_by`` loads as SB3 loads it, where our checks of its arguments refuse
-    another library's policy; a file that is no zip is SB3's one-line error."""
+    """A zip without ``saved_by`` (another library's) is refused in one line; a file that is no zip is
+    SB3's one-line error."""
     from stable_baselines3 import PPO
 
     PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=64).save(tmp_path / "ppo.zip")
     with pytest.raises(
-        ValueError, match="^policy = .*ActorCriticPolicy'>: must be .* subclass of TD3ALIXPolicy$"
+        ValueError, match=r"ppo.zip was not saved by an sb3-alix agent \(its data names none\)"
     ):
         TD3ALIX.load(tmp_path / "ppo.zip")
     (tmp_path / "text.zip").write_text("not a zip")

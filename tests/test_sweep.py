@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TRAIN_SHORT
 
 from sb3_alix.evaluation import report
 from sb3_alix.runs import sweep
@@ -39,9 +40,7 @@ run.mkdir(parents=True)
 np.savez(run / "evaluations.npz", timesteps=[10, 20], results=[[1.0], [float(a.seed)]], ep_lengths=[[50], [50]])
 """
 
-# test_train.py's cheap settings: 300 agent steps, 2 evaluations of 1 episode
-TINY = ["-n", "300", "-params", "learning_starts:100", "batch_size:8", "buffer_size:1000"]
-TINY += ["policy_kwargs:dict(hidden_dim=32)", "--eval-freq", "150", "--eval-episodes", "1"]
+# the runs' budget: TRAIN_SHORT (tests/helpers.py), test_train.py's short real run
 
 
 @pytest.fixture
@@ -80,10 +79,22 @@ def test_grid_covers_every_algo_first_for_each_seed(tmp_path: Path) -> None:
         (["td3_alx"], ["pixel-reach"], [0], [], "unknown algorithm 'td3_alx'.*td3_alix"),
         (["der"], ["pixel-reac"], [0], [], "closest valid ids: pixel-reach"),
         (["der"], ["pixel-reach"], [0, 0], [], r"--seeds = \(0, 0\): must be distinct values"),
-        (["der"], ["pixel-reach"], [-1], [], r"--seeds = -1: must be in \[0, "),
-        (["der"], ["pixel-reach"], [0], ["--cpus-per-run", "0"], "--cpus-per-run = 0.0: must be > 0"),
-        (["der"], ["pixel-reach"], [0], ["--gpus-per-run", "-1"], "--gpus-per-run = -1.0: must be >= 0"),
-        (["der"], ["pixel-reach"], [0], ["--max-retries", "-1"], "--max-retries = -1: must be >= 0"),
+        (["der"], ["pixel-reach"], [-1], [], r"--seeds = -1: must be an int in \[0, "),
+        (
+            ["der"],
+            ["pixel-reach"],
+            [0],
+            ["--cpus-per-run", "0"],
+            "--cpus-per-run = 0.0: must be a number > 0",
+        ),
+        (
+            ["der"],
+            ["pixel-reach"],
+            [0],
+            ["--gpus-per-run", "-1"],
+            "--gpus-per-run = -1.0: must be a number >= 0",
+        ),
+        (["der"], ["pixel-reach"], [0], ["--max-retries", "-1"], "--max-retries = -1: must be an int >= 0"),
         (
             ["der"],
             ["pixel-reach"],
@@ -111,7 +122,7 @@ def test_grid_covers_every_algo_first_for_each_seed(tmp_path: Path) -> None:
             ["pixel-reach-discrete"],
             [0],
             ["--", "-n", "100"],
-            "learning_starts = 1600 .* not below the run's 100",
+            "learning_starts = 1600 .*must be < the run's 100 total steps",
         ),
     ],
 )
@@ -153,7 +164,7 @@ def test_run_attempt_marks_only_a_run_with_its_final_model(tmp_path: Path, fake_
 def test_an_attempt_that_left_checkpoints_is_resumed(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     out, spec = tmp_path / "out", sweep.RunSpec("td3_alix", "pixel-reach", 0)
-    args = [*TINY, "--checkpoint-freq", "100"]
+    args = [*TRAIN_SHORT, "--checkpoint-freq", "100"]
     assert sweep.run_attempt(spec, out, args, None, 1).error == ""
     zoo_dir = spec.folder(out) / "td3_alix" / "pixel-reach_1"
     (zoo_dir / "pixel-reach.zip").unlink()  # as if it had crashed after its last checkpoint
@@ -207,7 +218,7 @@ def test_retries_are_bounded_failures_listed_and_finished_runs_skipped(
 @needs_ray
 def test_real_sweep_then_report_then_relaunch_skips_all(tmp_path: Path, capsys) -> None:
     out, algos, seeds = tmp_path / "sweep", ["td3_alix", "td3_noaug"], [0, 1]
-    argv = _sweep_args(out, algos, "pixel-reach", seeds) + ["--", *TINY]
+    argv = _sweep_args(out, algos, "pixel-reach", seeds) + ["--", *TRAIN_SHORT]
     assert sweep.main(argv) == 0, capsys.readouterr()
     text = capsys.readouterr().out
     progress = [line.split(":")[0].split("] ") for line in text.splitlines() if line.startswith("[")]
@@ -236,7 +247,7 @@ def test_real_sweep_then_report_then_relaunch_skips_all(tmp_path: Path, capsys) 
     assert sum(line.startswith("skip ") for line in text.splitlines()) == 4
     assert "nothing to run: all 4 runs finished earlier" in text
     marker = json.loads((out / "td3_noaug" / "pixel-reach" / "seed_1" / sweep.MARKER).read_text())
-    assert marker["attempt"] == 1 and marker["train_args"] == TINY
+    assert marker["attempt"] == 1 and marker["train_args"] == TRAIN_SHORT
 
 
 @pytest.mark.slow
@@ -271,7 +282,17 @@ def test_runs_launch_the_installed_module_or_a_stand_in_script(
 def test_options_made_in_python_are_checked_as_a_command_line_is(tmp_path: Path) -> None:
     good = dict(algos=("td3_alix",), envs=("pixel-reach",), seeds=(0,), out=tmp_path)
     assert sweep.SweepOptions(**good).max_retries == 2
-    with pytest.raises(ValueError, match=r"^--seeds = -1: must be in \[0, 4294967295\] \(an int\)$"):
+    with pytest.raises(ValueError) as refused:
         sweep.SweepOptions(**good | {"seeds": (-1,)})
-    with pytest.raises(ValueError, match=r"^--cpus-per-run = 0: must be > 0 \(a number\)$"):
+    assert (refused.value.name, refused.value.value, refused.value.allowed) == (
+        "--seeds",
+        -1,
+        "an int in [0, 4294967295]",
+    )
+    with pytest.raises(ValueError) as refused:
         sweep.SweepOptions(**good, cpus_per_run=0)
+    assert (refused.value.name, refused.value.value, refused.value.allowed) == (
+        "--cpus-per-run",
+        0,
+        "a number > 0",
+    )

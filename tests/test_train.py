@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from helpers import TRAIN_SHORT
 
 from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.envs.registration import ATARI100K_TASKS, EASY_TASKS, PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS
@@ -25,12 +26,12 @@ def test_every_config_covers_every_task_with_valid_keys(algo):
     table = yaml.safe_load(default_config(algo).read_text())
     for env_id in TASKS[algo]:
         assert env_id in table, f"{algo}.yml lacks {env_id}"
-        check_hyperparameters(ALGORITHMS[algo], config_for(default_config(algo), env_id))
+        check_hyperparameters(ALGORITHMS[algo], config_for(default_config(algo), env_id), {"": env_id})
 
 
 def test_per_task_overrides():
     def cfg(env):
-        return check_hyperparameters(ALGORITHMS["td3_alix"], config_for(default_config("td3_alix"), env))
+        return check_hyperparameters(ALGORITHMS["td3_alix"], config_for(default_config("td3_alix"), env))[0]
 
     assert cfg("dmc-quadruped-run")["buffer_size"] == 100_000
     assert (cfg("dmc-walker-run")["n_steps"], cfg("dmc-walker-run")["batch_size"]) == (1, 512)
@@ -46,11 +47,8 @@ def test_short_real_run_writes_logs(tmp_path):
         str(ROOT / "train.py"),
         "--algo", "td3_alix",
         "--env", "pixel-reach",
-        "-n", "300",
-        "-params", "learning_starts:100", "batch_size:8", "buffer_size:1000", "policy_kwargs:dict(hidden_dim=32)",
+        *TRAIN_SHORT,
         "-f", str(tmp_path),
-        "--eval-freq", "150",
-        "--eval-episodes", "1",
         "--seed", "0",
         "--no-progress",
     ]  # fmt: skip

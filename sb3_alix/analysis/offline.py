@@ -26,8 +26,6 @@ import os
 import shlex
 import sys
 import time
-import types
-import typing
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, fields, replace
@@ -46,7 +44,7 @@ from sb3_alix.analysis.dataset import (
 )
 from sb3_alix.analysis.measurements import CriticProbe, fixed_batch_indices
 from sb3_alix.analysis.report import write_outputs
-from sb3_alix.arguments import AT_LEAST_0, AT_LEAST_1, OPEN_UNIT, POSITIVE, UNIT, Bounds, matches
+from sb3_alix.checks import is_bool, is_int, is_number, require
 from sb3_alix.commands import (
     OneLineParser,
     add_options,
@@ -59,26 +57,6 @@ from sb3_alix.commands import (
 from sb3_alix.extractors import ALIXCnn
 
 PROG = "python -m sb3_alix.analysis.offline"
-# the ranges of the numeric fields; OfflineConfig.__post_init__ adds the env's limits and the cross-checks
-BOUNDS: dict[str, Bounds] = {
-    "transitions": AT_LEAST_1,
-    "eval_steps": AT_LEAST_1,
-    "improve_steps": AT_LEAST_1,
-    "batch_size": AT_LEAST_1,
-    "image_size": AT_LEAST_1,
-    "eval_episodes": AT_LEAST_1,
-    "log_every": AT_LEAST_1,
-    "fixed_batch": Bounds(2),  # a Pearson correlation needs two values
-    "heldout_transitions": AT_LEAST_0,
-    "episode_seconds": POSITIVE,
-    "data_seed": AT_LEAST_0,
-    "gamma": UNIT,
-    "lr": POSITIVE,
-    "tau": OPEN_UNIT,
-    "actor_std": AT_LEAST_0,
-    "hidden_dim": AT_LEAST_1,
-}
-KINDS = {int: "an int", float: "a number", bool: "a bool", str: "a string", type(None): "None"}
 EVAL_SEED_OFFSET, EVAL_SEED_STRIDE = 10**6, 1000
 
 
@@ -87,21 +65,33 @@ def evaluation_seed(seed: int, episode: int) -> int:
     return EVAL_SEED_OFFSET + EVAL_SEED_STRIDE * seed + episode
 
 
-def _kind(hint: object) -> str:
-    """A field's annotation in words."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is tuple:
-        return f"a non-empty tuple of {KINDS[args[0]].split()[-1]}s"
-    if origin in (typing.Union, types.UnionType):
-        return " or ".join(_kind(arg) for arg in args)
-    return KINDS[hint]
-
-
 def _python(value: object) -> object:
     """``value`` with numpy numbers (alone or in a tuple) as Python's."""
     if isinstance(value, tuple):
         return tuple(_python(v) for v in value)
     return value.item() if isinstance(value, np.generic) else value
+
+
+def _finite(value: object) -> bool:
+    return is_number(value) and math.isfinite(value)
+
+
+def _device_here(device: str) -> bool:
+    """``device`` is this machine's CPU or one of its CUDA devices."""
+    try:
+        parsed = th.device(device)
+    except RuntimeError:
+        return False
+    if parsed.type == "cuda":
+        return (parsed.index or 0) < th.cuda.device_count()  # 0 without CUDA
+    return parsed.type == "cpu"
+
+
+def _devices_here() -> str:
+    count = th.cuda.device_count()
+    if not count:
+        return f"cpu (torch {th.__version__} finds no CUDA device here)"
+    return "cpu, cuda" + "".join(f", cuda:{i}" for i in range(count))
 
 
 def _name(field: str) -> str:
@@ -115,9 +105,9 @@ class OfflineConfig:
     """The experiment's settings; the defaults are the reduced (2-core CPU) scale.
 
     Every field but ``scale`` is an option of the command (:func:`parse_command`). The constructor checks
-    every field (type, range, the env's limits, cross-checks such as the fixed batch needing that many
-    transitions of completed episodes): a ValueError of one line naming the field (and its command-line
-    option), its value and what is allowed.
+    every field (type, range, the device, the env's limits, cross-checks such as the fixed batch needing
+    that many transitions of completed episodes): a :class:`~sb3_alix.checks.BadArgument` naming the
+    field (and its command-line option), its value and what is allowed.
     """
 
     scale: str = "reduced"
@@ -149,85 +139,92 @@ class OfflineConfig:
     device: str = option("auto", help="auto (CUDA when there is one), cpu, cuda, cuda:1, ...")
 
     def __post_init__(self) -> None:
-        hints = typing.get_type_hints(OfflineConfig)
-        for f in fields(self):
-            value, bounds = getattr(self, f.name), BOUNDS.get(f.name)
-            if not matches(value, hints[f.name]):
-                raise ValueError(f"{_name(f.name)} = {value!r}: must be {_kind(hints[f.name])}")
-            if (
-                bounds is not None
-                and value is not None
-                and not (math.isfinite(value) and bounds.allows(value))
-            ):
-                optional = " or None" if matches(None, hints[f.name]) else ""
-                kind = _kind(hints[f.name]).removesuffix(" or None")
-                raise ValueError(f"{_name(f.name)} = {value!r}: must be {kind} {bounds}{optional}")
-            object.__setattr__(self, f.name, _python(value))  # env seeds and results.json need Python's
-        for name in ("seeds", "agents"):
-            if not getattr(self, name):
-                raise ValueError(f"{_name(name)} = (): must be {_kind(hints[name])}")
-        if len(set(self.seeds)) < len(self.seeds) or min(self.seeds) < 0:
-            raise ValueError(f"{_name('seeds')} = {self.seeds!r}: must be distinct ints >= 0")
-        unknown = [name for name in self.agents if name not in AGENTS]
-        if unknown:
-            raise ValueError(
-                f"{_name('agents')} = {self.agents!r}: unknown {unknown}; allowed: {', '.join(AGENTS)}"
-            )
-        if "frozen_pretrained" in self.agents and "augmented" not in self.agents:
-            raise ValueError(
-                f"{_name('agents')} = {self.agents!r}: 'frozen_pretrained' uses the 'augmented' agent's "
-                "encoder; add 'augmented'"
-            )
-        if self.device != "auto":
-            try:
-                th.device(self.device)
-            except RuntimeError:
-                raise ValueError(
-                    f"{_name('device')} = {self.device!r}: must be 'auto' or a torch device (cpu, cuda, cuda:1, ...)"
-                ) from None
+        for f in fields(self):  # env seeds and results.json need Python's numbers
+            object.__setattr__(self, f.name, _python(getattr(self, f.name)))
+        steps = ("transitions", "eval_steps", "improve_steps", "batch_size", "eval_episodes", "log_every")
+        for name in (*steps, "image_size", "hidden_dim"):
+            self._require_int(name, 1)
+        self._require_int("fixed_batch", 2)  # a Pearson correlation needs two values
+        self._require_int("heldout_transitions", 0)
+        self._require_int("data_seed", 0)
+        seconds = self.episode_seconds
+        self._require(
+            seconds is None or (_finite(seconds) and seconds > 0), "episode_seconds", "a number > 0 or None"
+        )
+        self._require(_finite(self.gamma) and 0 <= self.gamma <= 1, "gamma", "a number in [0, 1]")
+        self._require(_finite(self.lr) and self.lr > 0, "lr", "a number > 0")
+        self._require(_finite(self.tau) and 0 < self.tau <= 1, "tau", "a number in (0, 1]")
+        self._require(_finite(self.actor_std) and self.actor_std >= 0, "actor_std", "a number >= 0")
+        self._require(isinstance(self.scale, str), "scale", "a string")
+        self._require(is_bool(self.fast_render), "fast_render", "a bool")
+        seeds, agents = self.seeds, self.agents
+        ints = isinstance(seeds, tuple) and seeds and all(is_int(s) and s >= 0 for s in seeds)
+        self._require(
+            ints and len(set(seeds)) == len(seeds), "seeds", "a non-empty tuple of distinct ints >= 0"
+        )
+        known = (
+            isinstance(agents, tuple) and agents and all(isinstance(a, str) and a in AGENTS for a in agents)
+        )
+        self._require(known, "agents", f"a non-empty tuple of {', '.join(AGENTS)}")
+        self._require(
+            "frozen_pretrained" not in agents or "augmented" in agents,
+            "agents",
+            "a tuple with 'augmented' where it has 'frozen_pretrained' (which uses its encoder)",
+        )
+        self._require(
+            isinstance(self.device, str) and (self.device == "auto" or _device_here(self.device)),
+            "device",
+            f"'auto' or a torch device here: {_devices_here()}",
+        )
         self._check_against_the_env()
+
+    def _require(self, ok: bool, field: str, allowed: str) -> None:
+        require(ok, _name(field), getattr(self, field), allowed)
+
+    def _require_int(self, field: str, least: int) -> None:
+        value = getattr(self, field)
+        self._require(is_int(value) and value >= least, field, f"an int >= {least}")
 
     def _check_against_the_env(self) -> None:
         """The image size, the fixed batches and the seeds against the env (built once per time limit)."""
         data = self.data_settings()
         pixels = any(AGENTS[name].inputs == "pixels" for name in self.agents)
-        sizes = Bounds(MIN_IMAGE_SIZE if pixels else 1, data.max_image_size())
-        if not sizes.allows(self.image_size):
-            needs = f"the encoder needs {MIN_IMAGE_SIZE} px; " if pixels else ""
-            raise ValueError(
-                f"{_name('image_size')} = {self.image_size}: must be an int {sizes} ({needs}{data.env_id} "
-                f"renders up to {sizes.high:g} px)"
-            )
+        least, most = MIN_IMAGE_SIZE if pixels else 1, data.max_image_size()
+        needs = f"the encoder needs {MIN_IMAGE_SIZE} px; " if pixels else ""
+        self._require(
+            least <= self.image_size <= most,
+            "image_size",
+            f"an int in [{least}, {most}] ({needs}{data.env_id} renders up to {most} px)",
+        )
         steps = data.episode_steps()
         needed = math.ceil(self.fixed_batch / steps) * steps
         datasets = [("transitions", data, "")]
         if self.heldout_transitions:
-            no_heldout = ", or heldout_transitions = 0 (no held-out curves)"
-            datasets.append(("heldout_transitions", self.heldout_settings(), no_heldout))
+            datasets.append(("heldout_transitions", self.heldout_settings(), ", or 0 (no held-out curves)"))
         for name, settings, other in datasets:
             have = settings.completed_transitions()
-            if have < self.fixed_batch:
-                smaller = f", or fixed_batch <= {have}" if have >= BOUNDS["fixed_batch"].low else ""
-                raise ValueError(
-                    f"{_name('fixed_batch')} = {self.fixed_batch} needs that many transitions of completed "
-                    f"episodes; {_name(name)} = {settings.transitions} in {steps}-step episodes have {have}: "
-                    f"allowed: {name} >= {needed}{smaller}{other}"
-                )
+            smaller = f", or fixed_batch <= {have}" if have >= 2 else ""
+            self._require(
+                have >= self.fixed_batch,
+                name,
+                f"an int >= {needed} for fixed_batch = {self.fixed_batch} (the fixed batch takes transitions of "
+                f"completed {steps}-step episodes: {settings.transitions} have {have}){smaller}{other}",
+            )
         # the held-out data is collected with data_seed + 1
         max_data_seed = min(kept.max_seed() - k for k, (_, kept, _) in enumerate(datasets))
-        if self.data_seed > max_data_seed:
-            raise ValueError(
-                f"{_name('data_seed')} = {self.data_seed}: must be an int in [0, {max_data_seed}] (the env "
-                f"seeds of its episodes, data_seed * {EPISODE_SEED_STRIDE} + episode, and of the held-out "
-                f"data's, with data_seed + 1, must be <= {SEED_MAX})"
-            )
+        self._require(
+            self.data_seed <= max_data_seed,
+            "data_seed",
+            f"an int in [0, {max_data_seed}] (the env seeds of its episodes, data_seed * {EPISODE_SEED_STRIDE} "
+            f"+ episode, and of the held-out data's, with data_seed + 1, must be <= {SEED_MAX})",
+        )
         max_seed = (SEED_MAX - evaluation_seed(0, self.eval_episodes - 1)) // EVAL_SEED_STRIDE
-        if max(self.seeds) > max_seed:
-            raise ValueError(
-                f"{_name('seeds')} = {self.seeds!r}: must be ints in [0, {max_seed}] (the env seeds of the "
-                f"{self.eval_episodes} return episodes, {EVAL_SEED_OFFSET} + {EVAL_SEED_STRIDE} seed + episode, "
-                f"must be <= {SEED_MAX})"
-            )
+        self._require(
+            max(self.seeds) <= max_seed,
+            "seeds",
+            f"ints in [0, {max_seed}] (the env seeds of the {self.eval_episodes} return episodes, "
+            f"{EVAL_SEED_OFFSET} + {EVAL_SEED_STRIDE} seed + episode, must be <= {SEED_MAX})",
+        )
 
     def data_settings(self) -> DataSettings:
         return DataSettings(
@@ -529,8 +526,8 @@ class OfflineCommand:
     paper_scale: bool = option(
         False, help="the paper's scale (use a GPU) as the defaults of the experiment settings below"
     )
-    threads: int | None = option(None, help="torch CPU threads; None: torch's own", bounds=AT_LEAST_1)
-    workers: int = option(1, help="processes running seeds in parallel", bounds=AT_LEAST_1)
+    threads: int | None = option(None, help="torch CPU threads; None: torch's own", at_least=1)
+    workers: int = option(1, help="processes running seeds in parallel", at_least=1)
     out: Path = option(Path("logs/analysis_offline"), help="output folder")
     cache_dir: Path = option(Path("logs/analysis_cache"), help="dataset cache folder")
 

@@ -34,7 +34,18 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import get_device
 
 from sb3_alix.buffers import FrameStackNStepReplayBuffer, ready_to_sample
-from sb3_alix.checks import MAX_SEED, BadArgument, check_kwargs, is_bool, is_int, is_number, require
+from sb3_alix.checks import (
+    MAX_SEED,
+    BadArgument,
+    check_bool,
+    check_choice,
+    check_int,
+    check_kwargs,
+    check_number,
+    is_int,
+    is_number,
+    require,
+)
 from sb3_alix.common.policies import ALIXPolicy
 from sb3_alix.compiling import check_compile
 from sb3_alix.extractors import REGULARIZERS, ALIXCnn
@@ -99,12 +110,13 @@ def check_train_freq(train_freq: Any) -> None:
 
 def saved_by(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
     """The class that saved the SB3 model zip at ``path`` (``saved_by`` in its data, which
-    :class:`~sb3_alix.saving.AtomicSave` records); ``None`` where the zip has none, or is no SB3 zip."""
+    :class:`~sb3_alix.saving.AtomicSave` records); ``""`` where its data has none (another library's
+    zip), ``None`` where it is no SB3 zip (SB3's load says what is wrong with it)."""
     file = open_path(path, "r", suffix="zip")
     start = file.tell()
     try:
         with zipfile.ZipFile(file) as archive:
-            return json.loads(archive.read("data")).get("saved_by")
+            return json.loads(archive.read("data")).get("saved_by", "")
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError):
         return None  # SB3's load says what is wrong with it
     finally:
@@ -193,61 +205,30 @@ class ALIXOffPolicyAlgorithm(AtomicSave, OffPolicyAlgorithm):
             learning_rate,
             "a number > 0 or a schedule (callable)",
         )
-        require(is_int(buffer_size) and buffer_size >= 1, "buffer_size", buffer_size, "an int >= 1")
-        require(
-            is_int(learning_starts) and learning_starts >= 0,
-            "learning_starts",
-            learning_starts,
-            "an int >= 0",
-        )
-        require(
-            is_int(batch_size) and 1 <= batch_size <= buffer_size,
-            "batch_size",
-            batch_size,
-            f"an int in [1, buffer_size = {buffer_size}]",
-        )
-        require(is_number(tau) and 0 < tau <= 1, "tau", tau, "a number in (0, 1]")
-        require(is_number(gamma) and 0 <= gamma <= 1, "gamma", gamma, "a number in [0, 1]")
+        check_int("buffer_size", buffer_size, 1)
+        check_int("learning_starts", learning_starts, 0)
+        in_buffer = f"an int in [1, buffer_size = {buffer_size}]"
+        require(is_int(batch_size) and 1 <= batch_size <= buffer_size, "batch_size", batch_size, in_buffer)
+        check_number("tau", tau, high=1, above=0)
+        check_number("gamma", gamma, 0, 1)
         check_train_freq(train_freq)
+        every = "an int >= 1, or -1 (as many as the env steps collected)"
         require(
             is_int(gradient_steps) and (gradient_steps >= 1 or gradient_steps == -1),
             "gradient_steps",
             gradient_steps,
-            "an int >= 1, or -1 (as many as the env steps collected)",
+            every,
         )
-        require(is_int(n_steps) and n_steps >= 1, "n_steps", n_steps, "an int >= 1")
-        require(
-            obs_frame_stack is None or (is_int(obs_frame_stack) and obs_frame_stack >= 1),
-            "obs_frame_stack",
-            obs_frame_stack,
-            "an int >= 1, or None (the env's)",
-        )
-        require(
-            regularizer is None or regularizer in REGULARIZERS,
-            "regularizer",
-            regularizer,
-            f"one of {', '.join(map(repr, REGULARIZERS))}, or None ({type(self).__name__}'s: {self.default_regularizer!r})",
-        )
-        for name, flag in {
-            "lix_in_target": lix_in_target,
-            "channels_last": channels_last,
-            "compile": compile,
-        }.items():
-            require(is_bool(flag), name, flag, "a bool (True/False)")
-        require(precision in PRECISIONS, "precision", precision, f"one of {', '.join(map(repr, PRECISIONS))}")
-        require(
-            is_int(stats_window_size) and stats_window_size >= 1,
-            "stats_window_size",
-            stats_window_size,
-            "an int >= 1",
-        )
-        require(is_int(verbose) and 0 <= verbose <= 2, "verbose", verbose, "0, 1 or 2")
-        require(
-            seed is None or (is_int(seed) and 0 <= seed <= MAX_SEED),
-            "seed",
-            seed,
-            f"an int in [0, {MAX_SEED}], or None",
-        )
+        check_int("n_steps", n_steps, 1)
+        check_int("obs_frame_stack", obs_frame_stack, 1, none=True)  # None: the env's
+        check_choice("regularizer", regularizer, REGULARIZERS, none=True)  # None: the class's
+        check_bool("lix_in_target", lix_in_target)
+        check_bool("channels_last", channels_last)
+        check_bool("compile", compile)
+        check_choice("precision", precision, PRECISIONS)
+        check_int("stats_window_size", stats_window_size, 1)
+        check_int("verbose", verbose, 0, 2)
+        check_int("seed", seed, 0, MAX_SEED, none=True)
         if compile:
             check_compile(get_device(device))
         policy_kwargs = self._merged_policy_kwargs(
@@ -295,10 +276,7 @@ class ALIXOffPolicyAlgorithm(AtomicSave, OffPolicyAlgorithm):
         """``policy_kwargs`` with the agent's encoder options in ``encoder_kwargs`` (the fast path only
         when asked, so a float32 run's kwargs are what they always were) and, with ``compile``, fused Adam."""
         require(
-            policy_kwargs is None or isinstance(policy_kwargs, dict),
-            "policy_kwargs",
-            policy_kwargs,
-            "a dict or None",
+            policy_kwargs is None or isinstance(policy_kwargs, dict), "policy_kwargs", policy_kwargs, "a dict"
         )
         policy_kwargs = dict(policy_kwargs or {})
         encoder_kwargs = policy_kwargs.get("encoder_kwargs")
@@ -536,10 +514,13 @@ class ALIXOffPolicyAlgorithm(AtomicSave, OffPolicyAlgorithm):
         force_reset: bool = True,
         **kwargs: Any,
     ) -> ALIXOffPolicyAlgorithm:
-        """SB3's ``load``, for zips this class saved (:func:`saved_by`; a zip that records none, SB3's own
-        or ours from before it was recorded, loads unchecked). The model's replay buffer is built at its
-        first use (:attr:`replay_buffer`)."""
+        """SB3's ``load``, for zips this class saved (:func:`saved_by`). The model's replay buffer is built
+        at its first use (:attr:`replay_buffer`)."""
         saver = saved_by(path)
+        if saver == "":
+            raise ValueError(
+                f"{path} was not saved by an sb3-alix agent (its data names none): load it with its own class"
+            )
         if saver not in (None, cls.__name__):
             raise ValueError(f"{path} was saved by {saver}, not by {cls.__name__}: load it with {saver}.load")
         model = super().load(

@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_alix.checks import check_kwargs, is_int, require
+from sb3_alix.checks import check_int, check_kwargs, require
 from sb3_alix.compiling import allow_recompiles, inductor_options
 from sb3_alix.extractors import ALIXCnn
 
@@ -49,8 +49,8 @@ class ALIXPolicy(BasePolicy):
     ) -> None:
         """The checks of the arguments every policy of ours takes (``encoder_kwargs`` by the encoder's
         :meth:`~sb3_alix.extractors.ALIXCnn.check_options`); before anything is built."""
-        require(is_int(features_dim) and features_dim >= 1, "features_dim", features_dim, "an int >= 1")
-        require(is_int(hidden_dim) and hidden_dim >= 1, "hidden_dim", hidden_dim, "an int >= 1")
+        check_int("features_dim", features_dim, 1)
+        check_int("hidden_dim", hidden_dim, 1)
         require(
             normalize_images is True,
             "normalize_images",
@@ -61,7 +61,7 @@ class ALIXPolicy(BasePolicy):
             encoder_kwargs is None or isinstance(encoder_kwargs, dict),
             "encoder_kwargs",
             encoder_kwargs,
-            "a dict of ALIXCnn arguments, or None",
+            "a dict",
         )
         encoder_kwargs = encoder_kwargs or {}
         for name in cls.policy_encoder_arguments:

@@ -24,11 +24,13 @@ from sb3_alix.buffers import (
     PrioritizedFrameStackNStepReplayBuffer,
     ready_to_sample,
 )
-from sb3_alix.checks import is_bool, is_int, is_number, require
+from sb3_alix.checks import check_bool, check_int, check_number
 from sb3_alix.common.log_keys import record_updates
 from sb3_alix.common.off_policy import ALIXOffPolicyAlgorithm, bootstrapped_target, merge_options
 from sb3_alix.dqn_alix.policies import CnnPolicy, DQNALIXPolicy, categorical_projection
 from sb3_alix.layers import regularization
+
+SWITCHES = ("double_q", "dueling", "noisy", "distributional", "prioritized_replay")  # Rainbow's parts
 
 
 class DQNALIX(ALIXOffPolicyAlgorithm):
@@ -114,34 +116,18 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        require(is_number(adam_eps) and adam_eps > 0, "adam_eps", adam_eps, "a number > 0")
-        require(
-            is_int(target_update_interval) and target_update_interval >= 1,
-            "target_update_interval",
-            target_update_interval,
-            "an int >= 1",
-        )
-        require(
-            is_number(max_grad_norm) and max_grad_norm > 0, "max_grad_norm", max_grad_norm, "a number > 0"
-        )
-        switches = {
-            "double_q": double_q,
-            "dueling": dueling,
-            "noisy": noisy,
-            "distributional": distributional,
-            "prioritized_replay": prioritized_replay,
-        }
-        for name, flag in switches.items():
-            require(is_bool(flag), name, flag, "a bool (True/False)")
-        fractions = {
-            "per_alpha": per_alpha,
-            "per_beta0": per_beta0,
-            "exploration_fraction": exploration_fraction,
-            "exploration_initial_eps": exploration_initial_eps,
-            "exploration_final_eps": exploration_final_eps,
-        }
-        for name, value in fractions.items():
-            require(is_number(value) and 0 <= value <= 1, name, value, "a number in [0, 1]")
+        check_number("adam_eps", adam_eps, above=0)
+        check_int("target_update_interval", target_update_interval, 1)
+        check_number("max_grad_norm", max_grad_norm, above=0)
+        for name, flag in zip(
+            SWITCHES, (double_q, dueling, noisy, distributional, prioritized_replay), strict=True
+        ):
+            check_bool(name, flag)
+        check_number("per_alpha", per_alpha, 0, 1)
+        check_number("per_beta0", per_beta0, 0, 1)
+        check_number("exploration_fraction", exploration_fraction, 0, 1)
+        check_number("exploration_initial_eps", exploration_initial_eps, 0, 1)
+        check_number("exploration_final_eps", exploration_final_eps, 0, 1)
         self.prioritized_replay = prioritized_replay  # picks the default replay buffer (checked by the base)
         heads = {"dueling": dueling, "noisy": noisy, "distributional": distributional}
         policy_kwargs = merge_options(policy_kwargs, heads, "policy_kwargs")

@@ -19,7 +19,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_alix.checks import is_bool, is_int, is_number, require
+from sb3_alix.checks import check_bool, check_int, check_number, is_number, require
 from sb3_alix.common.off_policy import bootstrapped_target
 from sb3_alix.common.policies import ALIXPolicy
 from sb3_alix.extractors import ALIXCnn
@@ -244,11 +244,12 @@ class DQNALIXPolicy(ALIXPolicy):
     ) -> None:
         """The constructor's checks (before anything is built)."""
         cls.check_shared_options(features_dim, hidden_dim, encoder_kwargs, normalize_images)
-        for name, flag in {"dueling": dueling, "noisy": noisy, "distributional": distributional}.items():
-            require(is_bool(flag), name, flag, "a bool (True/False)")
-        require(is_number(sigma0) and sigma0 >= 0, "sigma0", sigma0, "a number >= 0")
-        require(is_int(n_atoms) and n_atoms >= 2, "n_atoms", n_atoms, "an int >= 2")
-        require(is_number(v_min), "v_min", v_min, "a number")
+        check_bool("dueling", dueling)
+        check_bool("noisy", noisy)
+        check_bool("distributional", distributional)
+        check_number("sigma0", sigma0, 0)
+        check_int("n_atoms", n_atoms, 2)
+        check_number("v_min", v_min)
         require(is_number(v_max) and v_max > v_min, "v_max", v_max, f"a number > v_min ({v_min})")
 
     def make_q_net(self, adaptive_shift: AdaptiveShift | None = None) -> QNetwork:

@@ -34,7 +34,7 @@ from ale_py.env import AtariEnv
 from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
 from stable_baselines3.common.atari_wrappers import ClipRewardEnv, EpisodicLifeEnv
 
-from sb3_alix.checks import is_bool, is_int, is_number, require
+from sb3_alix.checks import check_bool, check_choice, check_int, check_number
 from sb3_alix.envs.registration import ATARI100K_GAMES, ATARI_FRAME_STACK, ATARI_SCREEN_SIZE
 
 ACTION_REPEAT = 4
@@ -92,7 +92,7 @@ def make_atari100k(
     :param terminal_on_life_loss: a lost life ends the learner's episode (not the game).
     :param max_episode_frames: emulator frames before truncation (108k).
     """
-    require(game in ATARI100K_GAMES, "game", game, f"one of {', '.join(ATARI100K_GAMES)}")
+    check_choice("game", game, ATARI100K_GAMES)
     check_atari100k_options(
         frame_skip, screen_size, frame_stack, noop_max, repeat_action_probability, clip_rewards,
         terminal_on_life_loss, max_episode_frames, render_mode,
@@ -128,29 +128,15 @@ def check_atari100k_options(
     render_mode: str | None,
 ) -> None:
     """:func:`make_atari100k`'s checks (before ALE loads anything)."""
-    counts = {
-        "frame_skip": frame_skip,
-        "screen_size": screen_size,
-        "frame_stack": frame_stack,
-        "max_episode_frames": max_episode_frames,
-    }
-    for name, value in counts.items():
-        require(is_int(value) and value >= 1, name, value, "an int >= 1")
-    require(is_int(noop_max) and noop_max >= 0, "noop_max", noop_max, "an int >= 0")
-    require(
-        is_number(repeat_action_probability) and 0 <= repeat_action_probability <= 1,
-        "repeat_action_probability",
-        repeat_action_probability,
-        "a number in [0, 1]",
-    )
-    for name, flag in {"clip_rewards": clip_rewards, "terminal_on_life_loss": terminal_on_life_loss}.items():
-        require(is_bool(flag), name, flag, "a bool (True/False)")
-    require(
-        render_mode in (None, "rgb_array", "human"),
-        "render_mode",
-        render_mode,
-        "'rgb_array', 'human' or None",
-    )
+    check_int("frame_skip", frame_skip, 1)
+    check_int("screen_size", screen_size, 1)
+    check_int("frame_stack", frame_stack, 1)
+    check_int("noop_max", noop_max, 0)
+    check_number("repeat_action_probability", repeat_action_probability, 0, 1)
+    check_bool("clip_rewards", clip_rewards)
+    check_bool("terminal_on_life_loss", terminal_on_life_loss)
+    check_int("max_episode_frames", max_episode_frames, 1)
+    check_choice("render_mode", render_mode, ("rgb_array", "human"), none=True)
 
 
 make_atari100k.check_options = check_atari100k_options  # the front ends' check of its kwargs

@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from absl import logging as absl_logging
 
-from sb3_alix.checks import is_bool, is_int, is_number, require
+from sb3_alix.checks import check_bool, check_choice, check_int, check_number, is_int, require
 from sb3_alix.envs.registration import (
     DMC_ACTION_REPEAT,
     DMC_FRAME_STACK,
@@ -225,27 +225,15 @@ class DMCPixelEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None,
     ) -> None:
         """The constructor's checks (before dm_control loads anything)."""
-        for name, value in {
-            "image_size": image_size,
-            "action_repeat": action_repeat,
-            "frame_stack": frame_stack,
-        }.items():
-            require(is_int(value) and value >= 1, name, value, "an int >= 1")
-        require(
-            camera_id is None or is_int(camera_id) or isinstance(camera_id, str),
-            "camera_id",
-            camera_id,
-            "a camera index or name, or None",
-        )
-        require(is_bool(fast_render), "fast_render", fast_render, "a bool (True/False)")
-        require(
-            time_limit is None or (is_number(time_limit) and time_limit > 0),
-            "time_limit",
-            time_limit,
-            "a number > 0 (seconds), or None",
-        )
-        modes = cls.metadata["render_modes"]
-        require(render_mode in (None, *modes), "render_mode", render_mode, f"one of {modes} or None")
+        check_int("image_size", image_size, 1)
+        check_int("action_repeat", action_repeat, 1)
+        check_int("frame_stack", frame_stack, 1)
+        camera = camera_id is None or is_int(camera_id) or isinstance(camera_id, str)
+        require(camera, "camera_id", camera_id, "a camera index or name, or None")
+        check_bool("fast_render", fast_render)
+        if time_limit is not None:
+            check_number("time_limit", time_limit, above=0)
+        check_choice("render_mode", render_mode, cls.metadata["render_modes"], none=True)
 
     @property
     def dm_env(self) -> dm_env.Environment:

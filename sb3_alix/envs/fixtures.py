@@ -13,7 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_alix.checks import is_bool, is_int, require
+from sb3_alix.checks import check_bool, check_choice, check_int
 from sb3_alix.envs.registration import FIXTURE_FRAME_STACK, FIXTURE_IMAGE_SIZE, SelfTruncatingMixin
 
 # Discrete actions: stay, up (+y), down (-y), left (-x), right (+x).
@@ -84,15 +84,13 @@ class PixelReachEnv(SelfTruncatingMixin, gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None,
     ) -> None:
         """The constructor's checks (before anything is built)."""
-        for name, flag in {"discrete": discrete, "grayscale": grayscale, "random_goal": random_goal}.items():
-            require(is_bool(flag), name, flag, "a bool (True/False)")
-        require(is_int(image_size) and image_size >= 8, "image_size", image_size, "an int >= 8")
-        require(is_int(frame_stack) and frame_stack >= 1, "frame_stack", frame_stack, "an int >= 1")
-        require(
-            is_int(episode_length) and episode_length >= 1, "episode_length", episode_length, "an int >= 1"
-        )
-        modes = cls.metadata["render_modes"]
-        require(render_mode in (None, *modes), "render_mode", render_mode, f"one of {modes} or None")
+        check_bool("discrete", discrete)
+        check_int("image_size", image_size, 8)
+        check_int("frame_stack", frame_stack, 1)
+        check_int("episode_length", episode_length, 1)
+        check_bool("grayscale", grayscale)
+        check_bool("random_goal", random_goal)
+        check_choice("render_mode", render_mode, cls.metadata["render_modes"], none=True)
 
     def __init__(
         self,

@@ -22,6 +22,9 @@ lines (and writing its plots). Every option is checked before anything is read o
 from __future__ import annotations
 
 import argparse
+import sys
+import zipfile
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -31,19 +34,29 @@ from typing import Any
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
-from rliable import plot_utils
 
 from sb3_alix.algorithms import check_algo
 from sb3_alix.checks import MAX_SEED, is_int, require
 from sb3_alix.commands import check_options, option, parse_options, parser_for, run_command
 from sb3_alix.envs.registration import PAPER_HARD_TASKS, PAPER_MEDIUM_TASKS, check_env_id
-from sb3_alix.evaluation import aggregates, score_ranges
+from sb3_alix.evaluation import score_ranges
 from sb3_alix.evaluation.suites import SUITES, Suite, Table, format_frames, suite_of
 from sb3_alix.layout import EVALUATIONS, MARKER, run_number, seed_folders, zoo_run_dirs
 
-matplotlib.use("Agg")
-
 PROG = "python -m sb3_alix.evaluation.report"
+EVAL_EXTRA = 'pip install "sb3-alix[eval]" (in this checkout: pip install -e ".[eval]")'
+
+try:  # rliable and scipy: the 'eval' extra
+    from rliable import plot_utils
+
+    from sb3_alix.evaluation import aggregates
+except ModuleNotFoundError as missing:
+    needs = f"needs the 'eval' extra (no module named {missing.name!r}): {EVAL_EXTRA}"
+    if __name__ == "__main__":
+        sys.exit(f"{PROG}: error: {needs}")
+    raise ModuleNotFoundError(f"sb3_alix.evaluation.report {needs}", name=missing.name) from None
+
+matplotlib.use("Agg")
 LOG_FOLDERS = (
     "train.py's log folder (-f; runs in <algo>/<env>_<N>/) or a sweep's --out (<algo>/<env>/seed_<S>/)"
 )
@@ -147,13 +160,20 @@ def load_run(
 
     ``episode_length``: every evaluation episode must have this length (when ``ep_lengths`` is stored).
     """
-    with np.load(path) as data:
-        missing = {"timesteps", "results"} - set(data.files)
-        if missing:
-            raise ValueError(f"{path}: missing keys {sorted(missing)} (has {sorted(data.files)})")
-        steps = np.asarray(data["timesteps"], dtype=np.int64).reshape(-1)
-        results = np.asarray(data["results"], dtype=np.float64)
-        lengths = np.asarray(data["ep_lengths"]) if "ep_lengths" in data.files else None
+    try:
+        with np.load(path) as data:
+            arrays = {key: np.asarray(data[key]) for key in data.files}
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as error:
+        raise ValueError(
+            f"{path}: damaged, not a readable .npz ({type(error).__name__}); leave the run out (move "
+            f"{path.parent} out of --log-folder) or re-run it"
+        ) from None
+    missing = {"timesteps", "results"} - set(arrays)
+    if missing:
+        raise ValueError(f"{path}: missing keys {sorted(missing)} (has {sorted(arrays)})")
+    steps = np.asarray(arrays["timesteps"], dtype=np.int64).reshape(-1)
+    results = np.asarray(arrays["results"], dtype=np.float64)
+    lengths = arrays.get("ep_lengths")
     if episode_length is not None and lengths is not None and np.any(lengths != episode_length):
         raise ValueError(
             f"{path}: evaluation episodes of {sorted(set(lengths.ravel().tolist()))} steps; the {env} score "

@@ -17,8 +17,9 @@ rl_zoo3.enjoy`` lives with its owner:
   ``rgb_array`` frames in a pygame window at the env's ``render_fps`` (gymnasium's ``HumanRendering``);
   with no display SDL draws them offscreen. ``--no-render`` skips the window and its frame-rate wait
   (each episode's return is still printed); ``python -m sb3_alix.runs.record_video`` records a video;
-* bad input (no such run folder or model, an unknown env id, another algorithm's zip) ends in one line
-  and exit status 2 (:func:`sb3_alix.commands.run_command`).
+* bad input (no such run folder or model, an unknown env id, ``--env-kwargs`` the env does not take,
+  another algorithm's zip) ends in one line and exit status 2 (:func:`sb3_alix.commands.run_command`),
+  before any env is built where rl-zoo3 would find out later (:func:`check_inputs`).
 
 ``atari100k-*`` games are played with the run's training env (clipped rewards); pass ``--env-kwargs
 clip_rewards:False terminal_on_life_loss:False`` (:data:`sb3_alix.envs.atari.EVAL_KWARGS`) for whole
@@ -32,14 +33,17 @@ import contextlib
 import io
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import gymnasium as gym
 from huggingface_sb3 import EnvironmentName
 
 from sb3_alix.algorithms import ALGORITHMS
+from sb3_alix.checks import BadArgument, require
 from sb3_alix.commands import OneLineParser, run_command
 from sb3_alix.common.off_policy import saved_by
 from sb3_alix.envs.registration import check_env_id
+from sb3_alix.runs.validation import check_env_kwargs
 from sb3_alix.runs.zoo import register_with_rl_zoo, run_zoo_command
 
 PROG = "sb3_alix.runs.enjoy"
@@ -47,7 +51,8 @@ LOG_FOLDER = "logs"
 """The default ``-f``: the log folder train.py writes its runs to (rl-zoo3 train's default)."""
 
 MODEL_OPTIONS = OneLineParser(add_help=False)
-"""The options of rl-zoo3's enjoy and record_video that pick the model zip (``get_model_path``'s)."""
+"""The options of rl-zoo3's enjoy and record_video read before they run: those that pick the model zip
+(``get_model_path``'s), ``--env-kwargs`` and ``-n``."""
 MODEL_OPTIONS.add_argument("--env", type=EnvironmentName)
 MODEL_OPTIONS.add_argument("-f", "--folder")
 MODEL_OPTIONS.add_argument("--algo")
@@ -55,6 +60,42 @@ MODEL_OPTIONS.add_argument("--exp-id", type=int, default=0)  # rl-zoo3's default
 MODEL_OPTIONS.add_argument("--load-best", action="store_true")
 MODEL_OPTIONS.add_argument("--load-checkpoint", type=int)
 MODEL_OPTIONS.add_argument("--load-last-checkpoint", action="store_true")
+MODEL_OPTIONS.add_argument("--env-kwargs", nargs="+", default=[])
+MODEL_OPTIONS.add_argument("-n", "--n-timesteps", type=int, default=1000)  # rl-zoo3's default
+
+
+def read_env_kwargs(pairs: list[str]) -> dict[str, Any]:
+    """``--env-kwargs`` as rl-zoo3's ``StoreDict`` reads them: ``key:value``, the value evaluated in
+    ``rl_zoo3.utils``' namespace; a pair it cannot read is refused."""
+    from rl_zoo3 import utils
+
+    kwargs = {}
+    for pair in pairs:
+        key, _, text = pair.partition(":")
+        try:
+            kwargs[key] = eval(text, vars(utils))  # noqa: S307 (rl-zoo3's command-line convention)
+        except Exception:  # noqa: BLE001 (whatever the text raises)
+            allowed = "key:value pairs of Python values, e.g. image_size:64 clip_rewards:False"
+            raise BadArgument("--env-kwargs", pair, allowed) from None
+    return kwargs
+
+
+def check_inputs(argv: list[str], command: str) -> None:
+    """Refuse, before any env is built, ``--env-kwargs`` that the env does not take
+    (:func:`~sb3_alix.runs.validation.check_env_kwargs`) and record_video's ``-n`` < 1; input rl-zoo3's
+    parser refuses itself (a malformed number, ``--help``) is left to it."""
+    try:
+        args, rest = MODEL_OPTIONS.parse_known_args(argv)
+    except ValueError:
+        return
+    if {"-h", "--help"} & set(rest):
+        return
+    if command == "record_video":
+        require(args.n_timesteps >= 1, "-n", args.n_timesteps, "an int >= 1 (the steps recorded)")
+    if args.env is not None and args.env_kwargs:
+        check_env_id(args.env.gym_id)
+        kwargs = read_env_kwargs(args.env_kwargs)
+        check_env_kwargs(args.env.gym_id, kwargs, where="from --env-kwargs", option="env_kwargs")
 
 
 def check_saved_by(argv: list[str]) -> None:
@@ -97,10 +138,12 @@ def zoo_main(command: str, prog: str) -> Callable[[list[str]], None]:
     defaults to :data:`LOG_FOLDER` (a later ``-f`` wins), and rl-zoo3's answers to bad input are
     ``ValueError`` s: its ``assert`` that the run folder exists, and the ``KeyError`` of an env id
     gymnasium does not know (which :func:`~sb3_alix.envs.registration.check_env_id` names the closest
-    ids of). Another algorithm's zip is refused first (:func:`check_saved_by`)."""
+    ids of). Bad ``--env-kwargs`` and ``-n`` (:func:`check_inputs`) and another algorithm's zip
+    (:func:`check_saved_by`) are refused first."""
 
     def main(argv: list[str]) -> None:
         zoo_argv = ["-f", LOG_FOLDER, *argv]
+        check_inputs(zoo_argv, command)
         check_saved_by(zoo_argv)
         try:
             run_zoo_command(command, zoo_argv, prog)

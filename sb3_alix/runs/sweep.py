@@ -42,7 +42,7 @@ import numpy as np
 
 from sb3_alix import layout
 from sb3_alix.algorithms import check_algo
-from sb3_alix.checks import MAX_SEED
+from sb3_alix.checks import MAX_SEED, require
 from sb3_alix.commands import check_options, option, parse_options, parser_for, run_command
 from sb3_alix.envs import check_env_id
 from sb3_alix.layout import MARKER
@@ -235,6 +235,10 @@ class SweepOptions:
                 f"--num-cpus = {self.num_cpus} with --address = {self.address!r}: --num-cpus sizes the "
                 "local Ray runtime, a cluster has its own; pass one of them"
             )
+        existing = next(path for path in (self.out, *self.out.parents) if path.exists())
+        require(
+            existing.is_dir(), "--out", str(self.out), f"a folder or a path for one ({existing} is a file)"
+        )
         if self.train_script is not None and not self.train_script.is_file():
             raise ValueError(f"--train-script {self.train_script}: no such file")
 

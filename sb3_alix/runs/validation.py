@@ -117,11 +117,15 @@ def _zoo_value(name: str, value: Any, algo_cls: type[BaseAlgorithm]) -> Any:
     return value
 
 
+# constructor arguments rl-zoo3's ExperimentManager passes from its own options, beside the hyperparameters
+ZOO_PASSES = ("seed", "verbose", "device", "tensorboard_log")
+
+
 def check_hyperparameters(
     algo_cls: type[BaseAlgorithm],
     hyperparams: dict[str, Any],
-    sources: dict[str, str],
-    total_steps: int | None,
+    sources: dict[str, str] | None = None,
+    total_steps: int | None = None,
     device: str = "auto",
 ) -> tuple[dict[str, Any], BaseAlgorithm]:
     """Check a run's hyperparameters: names against ``algo_cls``'s signature and rl-zoo3's keys, rl-zoo3's
@@ -129,8 +133,10 @@ def check_hyperparameters(
     ``learning_starts`` < the run's budget (``total_steps``, -n, else ``n_timesteps``). Returns them with the
     strings rl-zoo3 evaluates evaluated, and the env-less algorithm (its settings, defaults included).
     ``sources``: where each key was set, for the messages."""
-    parameters = inspect.signature(algo_cls).parameters
-    names = [name for name in parameters if name not in ("env", "_init_setup_model")]
+    sources = sources or {}
+    names = [
+        name for name in inspect.signature(algo_cls).parameters if name not in ("env", "_init_setup_model")
+    ]
     checked: dict[str, Any] = {}
     try:
         for key, value in hyperparams.items():
@@ -138,6 +144,8 @@ def check_hyperparameters(
                 close = difflib.get_close_matches(key, [*names, *ZOO_KEYS], n=3)
                 hint = f" (did you mean {', '.join(close)}?)" if close else ""
                 raise BadArgument(key, value, f"a hyperparameter of {algo_cls.__name__} or rl-zoo3's{hint}")
+            if key in ZOO_PASSES:
+                raise BadArgument(key, value, f"left out: rl-zoo3 passes it from {TRAIN_OPTIONS[key][-1]}")
             checked[key] = _zoo_value(key, value, algo_cls)
         _check_zoo_keys(checked)
         arguments = {key: value for key, value in checked.items() if key not in ZOO_KEYS}

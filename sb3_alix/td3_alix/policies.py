@@ -22,7 +22,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_alix.checks import require
+from sb3_alix.checks import check_choice
 from sb3_alix.common.policies import ALIXPolicy
 from sb3_alix.extractors import ALIXCnn, orthogonal_init
 
@@ -235,15 +235,8 @@ class TD3ALIXPolicy(ALIXPolicy):
     ) -> None:
         """The constructor's checks (before anything is built)."""
         cls.check_shared_options(features_dim, hidden_dim, encoder_kwargs, normalize_images)
-        require(
-            q_heads in Q_HEAD_LAYOUTS, "q_heads", q_heads, f"one of {', '.join(map(repr, Q_HEAD_LAYOUTS))}"
-        )
-        require(
-            q_head_init in Q_HEAD_GAINS,
-            "q_head_init",
-            q_head_init,
-            f"one of {', '.join(map(repr, Q_HEAD_GAINS))}",
-        )
+        check_choice("q_heads", q_heads, Q_HEAD_LAYOUTS)
+        check_choice("q_head_init", q_head_init, tuple(Q_HEAD_GAINS))
 
     def _build(self, lr_schedule: Schedule) -> None:
         self.encoder: ALIXCnn = self.make_features_extractor()

@@ -17,7 +17,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 
 from sb3_alix.buffers import ready_to_sample
-from sb3_alix.checks import BadArgument, is_int, is_number, require
+from sb3_alix.checks import BadArgument, check_int, check_number
 from sb3_alix.common.log_keys import record_updates
 from sb3_alix.common.off_policy import (
     ALIXOffPolicyAlgorithm,
@@ -118,8 +118,8 @@ class TD3ALIX(ALIXOffPolicyAlgorithm):
             raise BadArgument(
                 "std_schedule", std_schedule, f"a number or a schedule string ({error})"
             ) from None
-        require(is_number(std_clip) and std_clip > 0, "std_clip", std_clip, "a number > 0")
-        require(is_int(nd_log_every) and nd_log_every >= 1, "nd_log_every", nd_log_every, "an int >= 1")
+        check_number("std_clip", std_clip, above=0)
+        check_int("nd_log_every", nd_log_every, 1)
         super().__init__(
             policy=policy,
             env=env,
