@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from sb3_alix.checks import check_choice, check_int, check_number
+from sb3_alix.checks import check_bool, check_choice, check_int, check_number, require
 
 Options = TypeVar("Options")
 
@@ -207,6 +207,10 @@ def _check_value(flag: str, value: Any, spec: OptionSpec, kind: Any) -> None:
         check_int(flag, value, spec.at_least, spec.at_most)
     elif kind is float:
         check_number(flag, value, spec.at_least, spec.at_most, spec.above)
+    elif kind is bool:
+        check_bool(flag, value)
+    elif isinstance(kind, type):
+        require(isinstance(value, kind), flag, value, f"a {kind.__name__}")
 
 
 def parse_options(

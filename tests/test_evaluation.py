@@ -319,11 +319,11 @@ def test_report_refuses_unreadable_runs_before_writing(tmp_path: Path, capsys) -
         (["--envs", "dmc-cheetah-rn"], "--envs: unknown environment id 'dmc-cheetah-rn'; closest valid ids: dmc-cheetah-run"),
         (["--envs", "CartPole-v1"], "--envs: the report normalises DMC returns"),
         (["--envs", "atari100k-pong", "dmc-cheetah-run"], "--envs: one report normalises one kind of score: Atari games ['atari100k-pong']"),
-        (["--reps", "0"], "--reps = 0: must be >= 1 (an int)"),
+        (["--reps", "0"], "--reps = 0: must be an int >= 1"),
         (["--reps", "2.5"], "argument --reps: '2.5' is not an int"),
-        (["--seed", "-1"], "--seed = -1: must be in [0, "),
-        (["--action-repeat", "0"], "--action-repeat = 0: must be >= 1 (an int)"),
-        (["--checkpoints", "0"], "--checkpoints: frames = 0: must be > 0 (an int)"),
+        (["--seed", "-1"], "--seed = -1: must be an int in [0, "),
+        (["--action-repeat", "0"], "--action-repeat = 0: must be an int >= 1"),
+        (["--checkpoints", "0"], "--checkpoints: frames = 0: must be an int > 0"),
         (["--checkpoints", "1e3", "1500.5"], "--checkpoints: frames = 1500.5: must be an int > 0"),
         (["--checkpoints", "2e3", "2000"], "--checkpoints = 2000 2000: 2000 given twice; each must be distinct"),
         (["--checkpoints", "3M"], "argument --checkpoints: '3M' is not a number of frames"),
@@ -371,13 +371,13 @@ def test_report_options_refuse_bad_inputs_from_python(tmp_path: Path) -> None:
         "envs": ("dmc-cheetah-run",),
         "out": tmp_path / "r",
     }
-    with pytest.raises(ValueError, match=r"^--reps = 0: must be >= 1 \(an int\)$"):
+    with pytest.raises(ValueError, match=r"^--reps = 0: must be an int >= 1$"):
         ReportOptions(**base, reps=0)
     with pytest.raises(ValueError, match=r"^--algos = 'td3_alix': must be one or more names$"):
         ReportOptions(**base | {"algos": "td3_alix"})
     with pytest.raises(ValueError, match=r"^--checkpoints: frames = True: must be an int > 0$"):
         ReportOptions(**base, checkpoints=(True,))
-    with pytest.raises(ValueError, match=r"^--log-folder = 'logs': must be Path$"):
+    with pytest.raises(ValueError, match=r"^--log-folder = 'logs': must be a Path$"):
         ReportOptions(**base | {"log_folder": "logs"})
     assert not (tmp_path / "r").exists()
 

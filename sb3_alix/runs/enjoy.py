@@ -128,6 +128,10 @@ def check_saved_by(argv: list[str]) -> None:
     saver = saved_by(path)
     if saver in (None, ALGOS[args.algo].__name__):
         return
+    if not saver:
+        raise ValueError(
+            f"--algo {args.algo}: {path} was not saved by an sb3-alix agent (its data names none)"
+        )
     keys = [key for key, cls in ALGORITHMS.items() if cls.__name__ == saver]
     allowed = f"; use --algo {keys[0]}" if keys else f", which no --algo key loads: load it with {saver}.load"
     raise ValueError(f"--algo {args.algo}: {path} was saved by {saver}{allowed}")
