@@ -94,6 +94,7 @@ def resumed(options: TrainOptions, argv: list[str]) -> tuple[TrainRun, list[str]
     extra = [a for a in argv if a.startswith("-") and a.split("=")[0] not in ("--resume", *RESUME_OPTIONS)]
     if extra:
         raise ValueError(f"--resume continues a run with its own arguments; drop {' '.join(extra)}")
+    _check_has_checkpoints(Path(options.resume))
     checkpoint = find_checkpoint(options.resume, fallback=options.resume_fallback).resolve()
     folder = layout.run_folder_of(checkpoint)
     record = layout.read_train_args(folder)
@@ -106,6 +107,28 @@ def resumed(options: TrainOptions, argv: list[str]) -> tuple[TrainRun, list[str]
         print(f"Resuming in {record['cwd']}, where the run started (its paths are relative to it)")
         os.chdir(record["cwd"])
     return TrainRun(original, record["argv"], checkpoint, force=options.force), zoo_argv
+
+
+def _check_has_checkpoints(run: Path) -> None:
+    """A run folder train.py made without a checkpoint in it: say why it has none, and what ``--force``
+    can and cannot do."""
+    if not (run / layout.TRAIN_ARGS).is_file() or layout.list_checkpoints(layout.checkpoints_of(run)):
+        return
+    record = layout.read_train_args(run)
+    original, zoo_argv = _split(record["argv"])
+    final = layout.final_model(run, parse_train_arguments(zoo_argv, PROG).env)
+    every = (
+        f"--checkpoint-freq {original.checkpoint_freq}"
+        if original.checkpoint_freq
+        else "--checkpoint-freq 0: none"
+    )
+    if final.is_file():
+        raise ValueError(
+            f"--resume {run}: the run finished before its first checkpoint ({every}); its final model {final} "
+            "is the whole run. --force retrains a finished run from its newest checkpoint, and this one has "
+            "none: start a new run to train longer"
+        )
+    raise ValueError(f"--resume {run}: the run stopped before its first checkpoint ({every}): start it again")
 
 
 def plan_of(argv: list[str]) -> RunPlan:
