@@ -1,7 +1,9 @@
-"""The rl-zoo3 we run on is the one we were written against: the options of its ``train`` command and the
-parameters of its ``ExperimentManager.__init__`` are exactly :data:`sb3_alix.runs.zoo.TRAIN_OPTIONS` and
-:data:`~sb3_alix.runs.zoo.MANAGER_PARAMETERS`. A release that adds, drops or renames one fails here, by name,
-before it breaks a run; the second test shows the check failing against an altered copy of rl-zoo3."""
+"""The rl-zoo3 we run on has what we read of it: the options of its ``train`` command in
+:data:`sb3_alix.runs.zoo.TRAIN_OPTIONS`, with the same option strings, and the parameters of its
+``ExperimentManager.__init__`` in :data:`~sb3_alix.runs.zoo.MANAGER_PARAMETERS`. A release that drops or
+renames one fails here, by name, before it breaks a run (one that adds an option or a parameter does not:
+our manager passes every parameter on by keyword); the second test shows the check failing against an
+altered copy of rl-zoo3."""
 
 from __future__ import annotations
 
@@ -36,14 +38,13 @@ DRIFT_CHECK = textwrap.dedent(
     except SystemExit:
         pass
     problems = []
-    for dest in sorted(set(seen) | set(TRAIN_OPTIONS)):
-        if seen.get(dest) != TRAIN_OPTIONS.get(dest):
-            problems.append(f"train option {dest}: installed {seen.get(dest)}, expected {TRAIN_OPTIONS.get(dest)}")
+    for dest in sorted(TRAIN_OPTIONS):
+        if seen.get(dest) != TRAIN_OPTIONS[dest]:
+            problems.append(f"train option {dest}: installed {seen.get(dest)}, expected {TRAIN_OPTIONS[dest]}")
     installed = tuple(inspect.signature(ExperimentManager.__init__).parameters)[1:]
-    if installed != MANAGER_PARAMETERS:
-        added = [p for p in installed if p not in MANAGER_PARAMETERS]
-        gone = [p for p in MANAGER_PARAMETERS if p not in installed]
-        problems.append(f"ExperimentManager.__init__: added {added}, gone {gone} (or reordered)")
+    gone = [p for p in MANAGER_PARAMETERS if p not in installed]
+    if gone:
+        problems.append(f"ExperimentManager.__init__: gone {gone}")
     print(f"rl-zoo3 {rl_zoo3.__version__} at {rl_zoo3.__file__}")
     print("\\n".join(problems) or "no drift")
     sys.exit(1 if problems else 0)
@@ -61,12 +62,12 @@ def drift(pythonpath: str | None = None) -> subprocess.CompletedProcess:
 def test_installed_rl_zoo3_has_the_options_and_parameters_we_rely_on():
     result = drift()
     assert result.returncode == 0, result.stdout + result.stderr
-    assert len(TRAIN_OPTIONS) == 43 and len(MANAGER_PARAMETERS) == 37
+    assert len(TRAIN_OPTIONS) >= 20 and len(MANAGER_PARAMETERS) >= 5
 
 
 def test_the_drift_check_fails_on_an_altered_rl_zoo3(tmp_path):
-    """A copy of rl-zoo3 whose train grows an option and renames another, and whose manager drops a
-    parameter: each is named."""
+    """A copy of rl-zoo3 whose train grows an option and renames one we read, and whose manager drops a
+    parameter we set: the renamed option and the dropped parameter are named, the new option is not."""
     copy = tmp_path / "rl_zoo3"
     shutil.copytree(Path(rl_zoo3.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
     train = (copy / "train.py").read_text()
@@ -77,12 +78,11 @@ def test_the_drift_check_fails_on_an_altered_rl_zoo3(tmp_path):
     )
     (copy / "train.py").write_text(train)
     manager = (copy / "exp_manager.py").read_text()
-    (copy / "exp_manager.py").write_text(manager.replace("        no_optim_plots: bool = False,\n", "", 1))
+    (copy / "exp_manager.py").write_text(manager.replace('        uuid_str: str = "",\n', "", 1))
     root = Path(__file__).resolve().parent.parent
     result = drift(f"{tmp_path}:{root}")
     assert result.returncode == 1, result.stdout + result.stderr
     assert str(copy) in result.stdout
-    assert "train option new_option: installed ('--new-option',), expected None" in result.stdout
+    assert "new_option" not in result.stdout
     assert "train option n_eval_envs: installed None, expected ('--n-eval-envs',)" in result.stdout
-    assert "train option num_eval_envs: installed ('--num-eval-envs',), expected None" in result.stdout
-    assert "ExperimentManager.__init__: added [], gone ['no_optim_plots']" in result.stdout
+    assert "ExperimentManager.__init__: gone ['uuid_str']" in result.stdout
