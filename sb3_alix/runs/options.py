@@ -29,7 +29,6 @@ from sb3_alix.runs.validation import (
     check_env_kwargs,
     check_hyperparameters,
     check_replay_memory,
-    check_zoo_options,
 )
 from sb3_alix.runs.zoo import config_for, default_config, read_config
 
@@ -112,8 +111,8 @@ class RunPlan:
 
 
 def prepare(args: argparse.Namespace, options: TrainOptions) -> RunPlan:
-    """Check the run described by rl-zoo3's ``args`` and our ``options`` (no env or model is built)."""
-    check_zoo_options(args)
+    """Check the run described by rl-zoo3's ``args`` (their ranges checked as parsed:
+    :class:`~sb3_alix.runs.validation.CheckedTrainParser`) and our ``options``; no env or model is built."""
     if args.trained_agent:
         require(
             args.trained_agent.endswith(".zip") and Path(args.trained_agent).is_file(),

@@ -41,6 +41,7 @@ from sb3_alix.runs.checkpoints import find_checkpoint
 from sb3_alix.runs.experiment import ResumableExperimentManager, TrainRun
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 from sb3_alix.runs.options import DEFAULTS_HELP, RESUME_OPTIONS, RunPlan, TrainOptions, prepare
+from sb3_alix.runs.validation import CheckedTrainParser, check_zoo_options
 from sb3_alix.runs.zoo import parse_train_arguments, run_zoo_command, zoo_help
 
 COMMAND = "python -m sb3_alix.runs.train"
@@ -138,7 +139,9 @@ def plan_of(argv: list[str]) -> RunPlan:
     options, zoo_argv = _split(argv)
     if options.resume is not None:
         raise ValueError("--resume: a resumed run is checked as it starts, not planned")
-    return prepare(parse_train_arguments(zoo_argv, PROG), options)
+    args = parse_train_arguments(zoo_argv, PROG)
+    check_zoo_options(args)
+    return prepare(args, options)
 
 
 def help_text(command: str) -> str:
@@ -176,7 +179,7 @@ def _train(argv: list[str], command: str) -> int:
         run.interrupts = interrupts
         retain_freed_memory()  # freed activations reused, not page-faulted afresh: same results, faster
         try:
-            run_zoo_command("train", zoo_argv, PROG, manager)
+            run_zoo_command("train", zoo_argv, PROG, manager, parser=CheckedTrainParser)
         except TrainingInterrupted as stop:
             print(_stopped(stop, command), file=sys.stderr)
             return stop.exit_code

@@ -21,8 +21,20 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from sb3_alix.algorithms import ALGORITHMS
 from sb3_alix.buffers import FrameStackNStepReplayBuffer
 from sb3_alix.checks import MAX_SEED, BadArgument, check_kwargs, is_bool, is_int, require
+from sb3_alix.commands import OneLineParser
 from sb3_alix.envs.registration import action_space_type, frame_shape
 from sb3_alix.runs.zoo import TRAIN_OPTIONS, ZOO_EVALUATED, ZOO_KEYS
+
+
+class CheckedTrainParser(OneLineParser):
+    """rl-zoo3's ``train`` parser (built as ours through :func:`~sb3_alix.runs.zoo.run_zoo_command`) that
+    refuses an out-of-range option as it parses (:func:`check_zoo_options`): before rl-zoo3 seeds, draws a
+    seed or starts W&B with it."""
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        parsed = super().parse_args(args, namespace)
+        check_zoo_options(parsed)
+        return parsed
 
 
 def check_zoo_options(args: Any) -> None:
