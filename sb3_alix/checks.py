@@ -21,6 +21,8 @@ import numbers
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
+import numpy as np
+
 __all__ = [
     "MAX_SEED",
     "BadArgument",
@@ -70,12 +72,12 @@ def is_int(value: Any) -> bool:
 
 def is_number(value: Any) -> bool:
     """A real number (numpy's included), not a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and type(value).__name__ != "bool_"
+    return isinstance(value, numbers.Real) and not is_bool(value)
 
 
 def is_bool(value: Any) -> bool:
     """``True`` or ``False`` (numpy's included)."""
-    return isinstance(value, bool) or type(value).__name__ == "bool_"
+    return isinstance(value, bool | np.bool_)
 
 
 def check_int(

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from sb3_alix.arguments import AT_LEAST_1
-from sb3_alix.commands import SEED_BOUNDS, add_options, option, parse_options, parser_for, run_command
+from sb3_alix.checks import MAX_SEED, BadArgument
+from sb3_alix.commands import add_options, option, parse_options, parser_for, run_command
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -21,10 +21,10 @@ class Demo:
 
     name: str = option(help="a name", choices=("a", "b"))
     data: Path = option(help="input file", flags=("DATA",))
-    seeds: tuple[int, ...] = option((0, 1), help="seeds", bounds=SEED_BOUNDS, metavar="SEED")
-    steps: int = option(10, help="steps, 100% of them", flags=("-n", "--steps"), bounds=AT_LEAST_1)
-    rate: float = option(0.5, help="a rate")
-    threads: int | None = option(None, help="threads; None: all", bounds=AT_LEAST_1)
+    seeds: tuple[int, ...] = option((0, 1), help="seeds", at_least=0, at_most=MAX_SEED, metavar="SEED")
+    steps: int = option(10, help="steps, 100% of them", flags=("-n", "--steps"), at_least=1)
+    rate: float = option(0.5, help="a rate", above=0)
+    threads: int | None = option(None, help="threads; None: all", at_least=1)
     out: Path = option(Path("logs/demo"), help="output folder")
     fast: bool = option(True, help="the fast path")
     verbose: bool = option(False, help="say more")
@@ -70,21 +70,48 @@ def test_bool_fields_are_flags():
         (["x"], "the following arguments are required: --name"),
         (["--name", "a"], "the following arguments are required: DATA"),
         (["--name", "c", "x"], "argument --name: invalid choice: 'c' (choose from 'a', 'b')"),
-        (["--name", "a", "x", "-n", "0"], "--steps = 0: must be >= 1 (an int)"),
-        (["--name", "a", "x", "--seeds", "1", "-1"], "--seeds = -1: must be in [0, "),  # each value
         (["--name", "a", "x", "--seeds"], "argument --seeds: expected at least one argument"),
         (["--name", "a", "x", "--steps", "2.5"], "argument -n/--steps: '2.5' is not an int"),
         (["--name", "a", "x", "--rate", "fast"], "argument --rate: 'fast' is not a number"),
-        (["--name", "a", "x", "--threads", "0"], "--threads = 0: must be >= 1 (an int)"),
         (["--name", "a", "x", "--ste", "2"], "unrecognized arguments: --ste 2"),  # no abbreviations
         (["--name", "a", "x", "--verbose", "--no-fast"], "--verbose with --no-fast: the slow path"),
     ],
 )
 def test_a_bad_input_is_one_line_and_exit_status_2(capsys, argv, message):
+    """argparse's own refusals (and the dataclass's), as one line."""
     assert run_command(PROG, parse, argv) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.startswith(f"{PROG}: error: {message}")
     assert captured.err.count("\n") == 1 and captured.err.endswith("\n")
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag", "value", "allowed"),
+    [
+        (["-n", "0"], "--steps", 0, [">= 1"]),
+        (["--seeds", "1", "-1"], "--seeds", -1, [f"[0, {MAX_SEED}]"]),  # each value is checked
+        (["--seeds", str(MAX_SEED + 1)], "--seeds", MAX_SEED + 1, [f"[0, {MAX_SEED}]"]),
+        (["--threads", "0"], "--threads", 0, [">= 1"]),
+        (["--rate", "0"], "--rate", 0.0, ["> 0"]),
+        (["--rate=-1e-3"], "--rate", -0.001, ["> 0"]),
+    ],
+)
+def test_a_value_out_of_bounds_names_the_flag_the_value_and_the_bound(capsys, argv, flag, value, allowed):
+    with pytest.raises(BadArgument) as refused:
+        parse(["--name", "a", "x", *argv])
+    error = refused.value
+    assert (error.name, error.value) == (flag, value)
+    assert all(bound in error.allowed for bound in allowed), error.allowed
+    assert run_command(PROG, parse, ["--name", "a", "x", *argv]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == f"{PROG}: error: {error}\n"
+
+
+def test_values_within_bounds_are_accepted():
+    demo = parse(
+        ["--name", "a", "x", "--seeds", "0", str(MAX_SEED), "-n", "1", "--threads", "1", "--rate", "1e-9"]
+    )
+    assert demo.seeds == (0, MAX_SEED) and (demo.steps, demo.threads, demo.rate) == (1, 1, 1e-9)
 
 
 def test_run_command_returns_mains_status():

@@ -5,6 +5,7 @@ and names a missing path."""
 from __future__ import annotations
 
 import errno
+import json
 import os
 import pickle
 import subprocess
@@ -17,6 +18,7 @@ import numpy as np
 import pytest
 import torch as th
 from managers import manager_of
+from refusals import refusal_of
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_zip_file
@@ -166,11 +168,11 @@ def test_resume_of_a_finished_run_is_refused_unless_forced(tmp_path):
     checkpoints = list_checkpoints(run / "checkpoints")
 
     refused = train(tmp_path, "--resume", str(run), "--no-progress")
-    assert refused.returncode == 2
-    assert refused.stderr.strip() == (
-        f"train.py: error: --resume {run}: the run is finished (its final model {final.resolve()} exists); "
-        "pass --force to train it again from its newest checkpoint"
-    )
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr[-2000:]
+    refusal = refusal_of(refused.stderr)
+    assert (refusal.name, refusal.value) == ("--resume", str(run.resolve()))
+    assert "unfinished run" in refusal.allowed and str(final.resolve()) in refusal.allowed
+    assert "--force" in refusal.allowed
     assert final.read_bytes() == before and final.stat().st_mtime_ns == stamp
     assert list_checkpoints(run / "checkpoints") == checkpoints
 
@@ -188,3 +190,15 @@ def test_resume_of_a_missing_path_names_it(tmp_path):
     assert result.stderr.strip() == (
         f"train.py: error: {missing} does not exist: expected a run folder or a checkpoint folder"
     )
+
+
+def test_resume_of_a_checkpoint_of_another_format_is_refused_in_one_line(tmp_path):
+    checkpoint = tmp_path / "run" / "checkpoints" / "step_0000000100"
+    checkpoint.mkdir(parents=True)
+    (checkpoint / "manifest.json").write_text(json.dumps({"format": 2, "files": {}}))
+    for path in (checkpoint, tmp_path / "run"):
+        result = train(tmp_path, "--resume", str(path))
+        assert result.returncode == 2 and result.stdout == ""
+        assert result.stderr.strip() == (
+            f"train.py: error: checkpoint {checkpoint} has format 2; this version of sb3_alix reads format 1"
+        )

@@ -129,6 +129,7 @@ def saved_by(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
 def merge_options(options: dict[str, Any] | None, given: dict[str, Any], path: str) -> dict[str, Any]:
     """A copy of ``options`` (e.g. ``policy_kwargs``) with ``given`` set; a different value already in
     ``options`` is an error naming both (``path``: the options' name), not silently overridden."""
+    require(options is None or isinstance(options, dict), path, options, "a dict")
     merged = dict(options or {})
     for key, value in given.items():
         if key in merged and merged[key] != value:
@@ -256,7 +257,7 @@ class ALIXOffPolicyAlgorithm(AtomicSave, OffPolicyAlgorithm):
             tensorboard_log=tensorboard_log,
             verbose=verbose,
             device=device,
-            seed=seed,
+            seed=None if seed is None else int(seed),  # a numpy int: random.seed takes Python's only
             sde_support=False,
             support_multi_env=True,
             supported_action_spaces=(self.action_space_type,),
@@ -275,20 +276,12 @@ class ALIXOffPolicyAlgorithm(AtomicSave, OffPolicyAlgorithm):
     ) -> dict[str, Any]:
         """``policy_kwargs`` with the agent's encoder options in ``encoder_kwargs`` (the fast path only
         when asked, so a float32 run's kwargs are what they always were) and, with ``compile``, fused Adam."""
-        require(
-            policy_kwargs is None or isinstance(policy_kwargs, dict), "policy_kwargs", policy_kwargs, "a dict"
-        )
-        policy_kwargs = dict(policy_kwargs or {})
-        encoder_kwargs = policy_kwargs.get("encoder_kwargs")
-        require(
-            encoder_kwargs is None or isinstance(encoder_kwargs, dict),
-            "policy_kwargs.encoder_kwargs",
-            encoder_kwargs,
-            "a dict of ALIXCnn arguments, or None",
-        )
+        policy_kwargs = merge_options(policy_kwargs, {}, "policy_kwargs")
         given = {"regularizer": regularizer, "precision": precision, "channels_last": channels_last}
         given = {k: v for k, v in given.items() if v not in (None, "float32", False)}
-        encoder_kwargs = merge_options(encoder_kwargs, given, "policy_kwargs.encoder_kwargs")
+        encoder_kwargs = merge_options(
+            policy_kwargs.get("encoder_kwargs"), given, "policy_kwargs.encoder_kwargs"
+        )
         encoder_kwargs.setdefault("regularizer", self.default_regularizer)
         policy_kwargs["encoder_kwargs"] = encoder_kwargs
         if compile and policy_kwargs.get("optimizer_class", th.optim.Adam) in (th.optim.Adam, th.optim.AdamW):

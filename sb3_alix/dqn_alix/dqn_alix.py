@@ -131,7 +131,7 @@ class DQNALIX(ALIXOffPolicyAlgorithm):
         self.prioritized_replay = prioritized_replay  # picks the default replay buffer (checked by the base)
         heads = {"dueling": dueling, "noisy": noisy, "distributional": distributional}
         policy_kwargs = merge_options(policy_kwargs, heads, "policy_kwargs")
-        policy_kwargs["optimizer_kwargs"] = {"eps": adam_eps, **policy_kwargs.get("optimizer_kwargs", {})}
+        policy_kwargs["optimizer_kwargs"] = {"eps": adam_eps, **(policy_kwargs.get("optimizer_kwargs") or {})}
         super().__init__(
             policy=policy,
             env=env,
