@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import dqn_env
 from sb3_contrib import QRDQN, TQC
 from stable_baselines3 import DQN, SAC, TD3
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
@@ -331,7 +332,7 @@ def _projected(probs, rewards, dones, discounts, z):
 @pytest.mark.parametrize("cls", [DQNALIX, DER])
 def test_dqn_alix_and_der_scalars_by_hand(cls, one_torch_thread):
     th.manual_seed(0)
-    env = gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4, random_goal=False)
+    env = dqn_env()
     # the target net lags (60 updates, copied every 7th), so a target from the online net shows
     model = cls(
         "CnnPolicy",

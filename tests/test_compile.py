@@ -147,7 +147,10 @@ def test_compile_is_refused_without_a_cpp_compiler(monkeypatch):
     monkeypatch.setattr(inductor_config.cpp, "cxx", ("/nonexistent/g++",))
     with pytest.raises(ValueError) as error:
         agent("td3_alix", True)
-    assert (error.value.name, error.value.value) == ("compile", True) and "C++ compiler" in error.value.allowed
+    assert (error.value.name, error.value.value) == (
+        "compile",
+        True,
+    ) and "C++ compiler" in error.value.allowed
     assert "\n" not in str(error.value)
     agent("td3_alix", False)  # the default needs none
     with pytest.raises(ValueError, match="runs on 'cpu' or 'cuda' devices, not 'meta'"):

@@ -4,10 +4,7 @@ resume, and the user is told once."""
 
 import gymnasium as gym
 import pytest
-from test_buffers import time_limit
-from test_dqn_alix import fixture_env
-from test_dqn_alix import fixture_model as small_dqn
-from test_td3_alix import fixture_model as small_td3
+from helpers import dqn_env, small_dqn, small_td3, time_limit
 
 from sb3_alix.buffers import FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.dqn_alix import DQNALIX
@@ -49,7 +46,7 @@ def test_dqn_alix_continues_without_its_buffer(tmp_path, capsys, prioritized_rep
         PrioritizedFrameStackNStepReplayBuffer if prioritized_replay else FrameStackNStepReplayBuffer
     )
     assert type(model.replay_buffer) is buffer_class
-    loaded, updates = continue_without_buffer(model, DQNALIX, fixture_env(), tmp_path / "m", 10)
+    loaded, updates = continue_without_buffer(model, DQNALIX, dqn_env(), tmp_path / "m", 10)
     # train() after every step, 2 updates each: from the third stored transition on (8 calls)
     assert loaded._n_updates == updates + 16
     assert capsys.readouterr().out.count(NOTICE) == 1

@@ -39,6 +39,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from helpers import PARAMS_TINY, TRAIN_TINY
 
 REPO = Path(__file__).resolve().parent.parent
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
@@ -96,8 +97,7 @@ BLOCKS = [block for page in PAGES for block in blocks_of(page)]
 
 
 # ------------------------------------------------------------------------------------------ shell
-TRAIN_TINY = {"-n": "32", "--eval-freq": "32", "--eval-episodes": "1", "--checkpoint-freq": "16"}
-PARAMS_TINY = {"learning_starts": "16", "batch_size": "8", "buffer_size": "200"}
+# TRAIN_TINY, PARAMS_TINY (tests/helpers.py): train.py's tiny budget
 # one 500-step episode each of training and held-out data: the fixed batch needs completed episodes
 OFFLINE_TINY = (
     "--agents alix --seeds 0 --transitions 500 --heldout-transitions 500 --fixed-batch 16 --eval-steps 4"

@@ -5,6 +5,7 @@ per encoder. And the frame stack the replay buffer stores: the env's."""
 import gymnasium as gym
 import pytest
 import torch as th
+from helpers import TD3_QUICK
 from stable_baselines3 import DQN, SAC
 
 import sb3_alix.envs  # noqa: F401  (env ids)
@@ -17,8 +18,7 @@ DUAL_STATE = ("S", "adam_m", "adam_v", "adam_steps")
 
 
 def td3_alix(**kwargs) -> TD3ALIX:
-    small = dict(buffer_size=600, learning_starts=20, batch_size=8, policy_kwargs=dict(hidden_dim=32))
-    return TD3ALIX("CnnPolicy", gym.make("pixel-reach"), seed=0, **{**small, **kwargs})
+    return TD3ALIX("CnnPolicy", gym.make("pixel-reach"), seed=0, **{**TD3_QUICK, **kwargs})
 
 
 def dqn_alix(**kwargs) -> DQNALIX:

@@ -8,14 +8,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import TD3_QUICK
 
 import sb3_alix.envs  # noqa: F401  (env ids)
 from sb3_alix import layers
 from sb3_alix.buffers import FrameStackNStepReplayBuffer, PrioritizedFrameStackNStepReplayBuffer
 from sb3_alix.td3_alix import TD3ALIX, TD3NoAug
 from sb3_alix.td3_alix.policies import DrQCritic, EnsembleLinear
-
-SMALL = dict(buffer_size=600, learning_starts=20, batch_size=8, policy_kwargs=dict(hidden_dim=32))
 
 
 def singular_values(weight: th.Tensor) -> th.Tensor:
@@ -262,7 +261,7 @@ class UpdateSpy:
 
 
 def test_noaug_measures_nd_only_on_logged_updates(monkeypatch):
-    model = TD3NoAug("CnnPolicy", gym.make("pixel-reach"), seed=0, nd_log_every=3, **SMALL)
+    model = TD3NoAug("CnnPolicy", gym.make("pixel-reach"), seed=0, nd_log_every=3, **TD3_QUICK)
     spy = UpdateSpy(model, monkeypatch)
     model.learn(34)
     assert [nd for _, _, nd in spy.updates] == [1, 0, 0, 1, 0, 0, 1]
@@ -270,7 +269,7 @@ def test_noaug_measures_nd_only_on_logged_updates(monkeypatch):
 
 
 def test_alix_measures_nd_on_every_update(monkeypatch):
-    model = TD3ALIX("CnnPolicy", gym.make("pixel-reach"), seed=0, nd_log_every=3, **SMALL)
+    model = TD3ALIX("CnnPolicy", gym.make("pixel-reach"), seed=0, nd_log_every=3, **TD3_QUICK)
     spy = UpdateSpy(model, monkeypatch)
     model.learn(30)
     assert [nd for _, _, nd in spy.updates] == [1] * 5
@@ -278,7 +277,7 @@ def test_alix_measures_nd_on_every_update(monkeypatch):
 
 
 def test_nd_log_every_is_checked():
-    with pytest.raises(ValueError, match=r"^nd_log_every = 0: must be >= 1"):
+    with pytest.raises(ValueError, match=r"^nd_log_every = 0: must be an int >= 1"):
         TD3NoAug("CnnPolicy", gym.make("pixel-reach"), buffer_size=100, nd_log_every=0)
     with pytest.raises(ValueError, match=r"^log_every = 1.5: must be an int >= 1$"):
         layers.NDProbe(log_every=1.5)

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from test_buffers import ACTIONS, FakeVecNormalize, StackedEnvs, image_space
+from helpers import ACTIONS, FakeVecNormalize, StackedEnvs, dqn_env, image_space
 
 import sb3_alix.envs  # noqa: F401  (env ids)
 from sb3_alix import PRESETS
@@ -65,7 +65,7 @@ def small_dqn(device, **kwargs):
     """A DQNALIX on pixel-reach-discrete with a small replay, updating from step 100."""
     return DQNALIX(
         "CnnPolicy",
-        gym.make("pixel-reach-discrete", grayscale=True, frame_stack=4, random_goal=False),
+        dqn_env(),
         seed=0,
         device=device,
         buffer_size=500,
