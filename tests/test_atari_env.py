@@ -28,8 +28,12 @@ def test_ids_for_the_26_games():
         assert check_env_id(env_id) == env_id
     with pytest.raises(ValueError, match="atari100k-pong"):
         check_env_id("atari100k-pongg")
-    with pytest.raises(ValueError, match="valid:.*'Pong'"):
+    with pytest.raises(ValueError) as refused:
         make_atari100k("Pongg")
+    assert (refused.value.name, refused.value.value) == (
+        "game",
+        "Pongg",
+    ) and "'Pong'" in refused.value.allowed
 
 
 def test_observation_stack_and_frame_skip():
