@@ -8,6 +8,7 @@ the constructor parameters saved with a model.
 
 from __future__ import annotations
 
+import abc
 import operator
 from typing import Any, ClassVar
 
@@ -76,9 +77,9 @@ class ALIXPolicy(BasePolicy):
         check_kwargs(encoder_kwargs, ALIXCnn, ALIXCnn.check_options, "encoder_kwargs", fixed)
 
     @classmethod
+    @abc.abstractmethod
     def fixed_encoder_options(cls, features_dim: int) -> dict[str, Any]:
         """The ``ALIXCnn`` arguments the policy sets itself (its ``policy_encoder_arguments``)."""
-        raise NotImplementedError
 
     @classmethod
     def encoder_options(cls, encoder_kwargs: dict[str, Any], features_dim: int) -> dict[str, Any]:

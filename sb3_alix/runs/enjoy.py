@@ -44,7 +44,7 @@ from sb3_alix.commands import OneLineParser, run_command
 from sb3_alix.common.off_policy import saved_by
 from sb3_alix.envs.registration import check_env_id
 from sb3_alix.runs.validation import check_env_kwargs
-from sb3_alix.runs.zoo import register_with_rl_zoo, run_zoo_command
+from sb3_alix.runs.zoo import pair_value, register_with_rl_zoo, run_zoo_command
 
 PROG = "sb3_alix.runs.enjoy"
 LOG_FOLDER = "logs"
@@ -65,15 +65,13 @@ MODEL_OPTIONS.add_argument("-n", "--n-timesteps", type=int, default=1000)  # rl-
 
 
 def read_env_kwargs(pairs: list[str]) -> dict[str, Any]:
-    """``--env-kwargs`` as rl-zoo3's ``StoreDict`` reads them: ``key:value``, the value evaluated in
-    ``rl_zoo3.utils``' namespace; a pair it cannot read is refused."""
-    from rl_zoo3 import utils
-
+    """``--env-kwargs`` as rl-zoo3's ``StoreDict`` reads them (``key:value``, :func:`~sb3_alix.runs.zoo.pair_value`);
+    a pair it cannot read is refused."""
     kwargs = {}
     for pair in pairs:
         key, _, text = pair.partition(":")
         try:
-            kwargs[key] = eval(text, vars(utils))  # noqa: S307 (rl-zoo3's command-line convention)
+            kwargs[key] = pair_value(text)
         except Exception:  # noqa: BLE001 (whatever the text raises)
             allowed = "key:value pairs of Python values, e.g. image_size:64 clip_rewards:False"
             raise BadArgument("--env-kwargs", pair, allowed) from None

@@ -48,11 +48,12 @@ class ResumableExperimentManager(ExperimentManager):
         arguments = manager_arguments(args, kwargs)
         self.plan = plan = prepare(arguments["args"], run.options)
         if run.resume_from is not None:
-            final = layout.final_model(layout.run_folder_of(run.resume_from), plan.args.env)
+            folder = layout.run_folder_of(run.resume_from)
+            final = layout.final_model(folder, plan.args.env)
             if final.is_file() and not run.force:
                 raise BadArgument(
                     "--resume",
-                    str(layout.run_folder_of(run.resume_from)),
+                    str(folder),
                     f"an unfinished run (its final model {final} exists); --force trains it again from its "
                     "newest checkpoint and rewrites the final model",
                 )

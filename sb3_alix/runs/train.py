@@ -42,7 +42,7 @@ from sb3_alix.runs.experiment import ResumableExperimentManager, TrainRun
 from sb3_alix.runs.interrupts import Interrupts, TrainingInterrupted
 from sb3_alix.runs.options import DEFAULTS_HELP, RESUME_OPTIONS, RunPlan, TrainOptions, prepare
 from sb3_alix.runs.validation import CheckedTrainParser, check_zoo_options
-from sb3_alix.runs.zoo import parse_train_arguments, run_zoo_command, zoo_help
+from sb3_alix.runs.zoo import pair_value, parse_train_arguments, run_zoo_command, zoo_help
 
 COMMAND = "python -m sb3_alix.runs.train"
 PROG = "train.py"
@@ -67,8 +67,6 @@ PAIR_OPTIONS = ("-params", "--hyperparams", "--env-kwargs", "--eval-env-kwargs")
 def _unreadable_pair(zoo_argv: list[str]) -> str | None:
     """Which ``key:value`` pair rl-zoo3's ``StoreDict`` could not read (it evaluates values in
     ``rl_zoo3.utils``' namespace), in words; None if all read."""
-    from rl_zoo3 import utils
-
     flag = None
     for token in zoo_argv:
         if token.startswith("-"):
@@ -80,7 +78,7 @@ def _unreadable_pair(zoo_argv: list[str]) -> str | None:
         if not colon or not key:
             return f"{flag} {token}: not key:value"
         try:
-            eval(text, vars(utils))  # noqa: S307 (rl-zoo3's command-line convention)
+            pair_value(text)
         except Exception as error:  # noqa: BLE001
             return (
                 f"{flag} {token}: {text!r} is not a Python value ({type(error).__name__}: {error}); numbers as "

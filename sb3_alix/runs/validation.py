@@ -55,15 +55,9 @@ def check_zoo_options(args: Any) -> None:
     for dest in ("eval_freq", "save_freq"):
         value = getattr(args, dest)
         require(value >= 1 or value == -1, flag(dest), value, "an int >= 1, or -1 (none)")
-    for dest in ("eval_episodes", "n_eval_envs", "n_trials", "n_jobs", "n_evaluations"):
+    for dest in ("eval_episodes", "n_eval_envs", "n_trials", "max_total_trials", "n_jobs", "n_evaluations"):
         value = getattr(args, dest)
         require(value is None or value >= 1, flag(dest), value, "an int >= 1")
-    require(
-        args.max_total_trials is None or args.max_total_trials >= 1,
-        flag("max_total_trials"),
-        args.max_total_trials,
-        "an int >= 1",
-    )
     for dest in ("n_startup_trials", "trial_id"):
         value = getattr(args, dest)
         require(value is None or value >= 0, flag(dest), value, "an int >= 0")
@@ -97,7 +91,7 @@ def check_action_space(algo_cls: type[BaseAlgorithm], env_id: str) -> None:
         )
 
 
-def _zoo_value(name: str, value: Any, algo_cls: type[BaseAlgorithm]) -> Any:
+def _zoo_value(name: str, value: Any) -> Any:
     """``value`` as rl-zoo3 hands it to the constructor: strings it evaluates evaluated (in its
     ExperimentManager's namespace), YAML lists of ``train_freq`` as tuples, a ``policy`` class path
     imported, a ``lin_<x>`` schedule string as its schedule."""
@@ -145,7 +139,7 @@ def check_hyperparameters(
     ``learning_starts`` < the run's budget (``total_steps``, -n, else ``n_timesteps``). Returns them with the
     strings rl-zoo3 evaluates evaluated, and the env-less algorithm (its settings, defaults included).
     ``sources``: where each key was set, for the messages."""
-    sources = sources or {}
+    sources, default = sources or {}, f"{algo_cls.__name__}'s default"
     names = [
         name for name in inspect.signature(algo_cls).parameters if name not in ("env", "_init_setup_model")
     ]
@@ -158,13 +152,12 @@ def check_hyperparameters(
                 raise BadArgument(key, value, f"a hyperparameter of {algo_cls.__name__} or rl-zoo3's{hint}")
             if key in ZOO_PASSES:
                 raise BadArgument(key, value, f"left out: rl-zoo3 passes it from {TRAIN_OPTIONS[key][-1]}")
-            checked[key] = _zoo_value(key, value, algo_cls)
+            checked[key] = _zoo_value(key, value)
         _check_zoo_keys(checked)
         arguments = {key: value for key, value in checked.items() if key not in ZOO_KEYS}
         unbuilt = algo_cls(env=None, device=device, _init_setup_model=False, **arguments)
     except BadArgument as error:
-        top = error.name.split(".")[0]
-        raise error.set_in(sources.get(top, f"{algo_cls.__name__}'s default")) from None
+        raise error.set_in(sources.get(error.name.split(".")[0], default)) from None
     total = total_steps if total_steps is not None else checked.get("n_timesteps")
     starts = unbuilt.learning_starts
     if total is not None and starts >= total:
@@ -172,7 +165,7 @@ def check_hyperparameters(
             "learning_starts",
             starts,
             f"< the run's {int(total)} total steps (-n / n_timesteps): the agent would never learn",
-            sources.get("learning_starts", f"{algo_cls.__name__}'s default"),
+            sources.get("learning_starts", default),
         )
     return checked, unbuilt
 

@@ -152,6 +152,14 @@ def manager_arguments(args: tuple[Any, ...], kwargs: dict[str, Any]) -> dict[str
     return {name: value for name, value in list(bound.arguments.items())[1:]}
 
 
+def pair_value(text: str) -> Any:
+    """The value of a ``key:value`` pair of ``-params`` / ``--env-kwargs`` as rl-zoo3's ``StoreDict`` reads
+    it: ``text`` evaluated in ``rl_zoo3.utils``' namespace (raises what the evaluation raises)."""
+    from rl_zoo3 import utils
+
+    return eval(text, vars(utils))  # noqa: S307 (rl-zoo3's command-line convention)
+
+
 def register_with_rl_zoo() -> None:
     """Add our algorithms to rl-zoo3's (shared) registries; harmless to call twice."""
     from rl_zoo3 import hyperparams_opt, utils
